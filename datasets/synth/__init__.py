@@ -1,0 +1,3 @@
+"""Synthetic ground-truth scenes rendered with Mitsuba 3."""
+
+SYNTHESIZERS: list[type] = []

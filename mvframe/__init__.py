@@ -1,0 +1,45 @@
+"""mvframe: edit and render multi-view photo captures.
+
+This module is the public API that plugins import; nothing else of ``mvframe`` is theirs
+to rely on.
+"""
+
+from __future__ import annotations
+
+from .core import geometry, imageio, metrics
+from .core.buffers import Buffer, BufferCache
+from .core.camera import Camera
+from .core.components import (
+    Benchmark,
+    BufferGenerator,
+    DatasetAdapter,
+    Editor,
+    Exporter,
+    NoParams,
+    Params,
+    Renderer,
+    Synthesizer,
+    Trainer,
+)
+from .core.context import RunContext
+from .core.errors import (
+    ImageReadError,
+    InputError,
+    MvframeError,
+    RequirementError,
+    SceneFormatError,
+    UnknownComponentError,
+)
+from .core.hookspecs import hookimpl
+from .core.proxy import Hits, Proxy
+from .core.scene import EditRecord, Lighting, Scene, Sun, View
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Benchmark", "Buffer", "BufferCache", "BufferGenerator", "Camera", "DatasetAdapter",
+    "EditRecord", "Editor", "Exporter", "Hits", "ImageReadError", "InputError", "Lighting",
+    "MvframeError", "NoParams", "Params", "Proxy", "Renderer", "RequirementError", "RunContext",
+    "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
+    "View", "geometry", "hookimpl", "imageio", "metrics", "__version__",
+]

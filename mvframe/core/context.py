@@ -1,0 +1,220 @@
+"""The RunContext: what a run hands every component (executor for per-view work, progress,
+cache folder, seed, thread count, logger, scratch space)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from .errors import InputError
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+log = logging.getLogger("mvframe")
+
+
+class Progress:
+    """Progress lines on stderr (``label: k/n``), at most one a second, plus the last."""
+
+    def __init__(self, enabled: bool = True, stream=None):
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+
+    def track(self, label: str, total: int):
+        return _Tracker(self, label, total)
+
+
+class _Tracker:
+    def __init__(self, progress: Progress, label: str, total: int):
+        self.p, self.label, self.total, self.done = progress, label, total, 0
+        self.last = 0.0
+        self.t0 = time.monotonic()
+
+    def advance(self, k: int = 1) -> None:
+        self.done += k
+        now = time.monotonic()
+        if self.p.enabled and (now - self.last >= 1.0 or self.done >= self.total):
+            self.last = now
+            print(f"{self.label}: {self.done}/{self.total} ({now - self.t0:.1f} s)",
+                  file=self.p.stream, flush=True)
+
+
+class Executor:
+    """Maps a function over items (per-view work), preserving order.
+
+    ``fn`` and the items must be picklable for the process and Ray executors: use a
+    module-level function and pass paths and small objects, not images.
+    """
+
+    kind = "serial"
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterable[R]:
+        return map(fn, items)
+
+    def close(self) -> None:
+        pass
+
+
+class ThreadExecutor(Executor):
+    kind = "threads"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self._pool = ThreadPoolExecutor(workers) if workers > 1 else None
+
+    def map(self, fn, items):
+        if self._pool is None or len(items) <= 1:
+            return map(fn, items)
+        return self._pool.map(fn, items)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
+class ProcessExecutor(Executor):
+    kind = "processes"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self._pool = ProcessPoolExecutor(workers)
+
+    def map(self, fn, items):
+        return self._pool.map(fn, items)
+
+    def close(self) -> None:
+        self._pool.shutdown()
+
+
+class RayExecutor(Executor):
+    """Spreads per-view work over a Ray cluster (``--executor ray`` or ``ray:ADDRESS``)."""
+
+    kind = "ray"
+
+    def __init__(self, address: str | None = None, threads: int | None = None):
+        try:
+            import ray
+        except ImportError:
+            raise InputError("--executor ray: Ray is not installed (pip install "
+                             "'mvframe[ray]')") from None
+        self._ray = ray
+        if not ray.is_initialized():
+            kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
+            if address:
+                kw["address"] = address
+            elif threads:
+                kw["num_cpus"] = threads
+            ray.init(**kw)
+        self._remote = {}
+
+    def map(self, fn, items):
+        ray = self._ray
+        rf = self._remote.get(fn)
+        if rf is None:
+            rf = self._remote[fn] = ray.remote(fn)
+        refs = [rf.remote(it) for it in items]
+        for r in refs:
+            yield ray.get(r)
+
+
+def make_executor(spec: str, threads: int) -> Executor:
+    """``serial``, ``threads`` (default), ``processes``, ``ray`` or ``ray:ADDRESS``."""
+    kind, _, addr = spec.partition(":")
+    if kind == "serial":
+        return Executor()
+    if kind in ("threads", "local"):
+        return ThreadExecutor(threads)
+    if kind == "processes":
+        return ProcessExecutor(threads)
+    if kind == "ray":
+        return RayExecutor(addr or None, threads)
+    raise InputError(f"--executor {spec}: unknown executor (serial, threads, processes, ray, "
+                     "ray:ADDRESS)")
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("MVFRAME_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mvframe"
+
+
+def default_threads() -> int:
+    env = os.environ.get("MVFRAME_THREADS")
+    if env:
+        return max(1, int(env))
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+@dataclass
+class RunContext:
+    """Everything a component may need from the run that invokes it."""
+
+    executor: Executor = field(default_factory=Executor)
+    progress: Progress = field(default_factory=lambda: Progress(enabled=False))
+    cache_dir: Path = field(default_factory=default_cache_dir)
+    seed: int = 0
+    threads: int = field(default_factory=default_threads)
+    logger: logging.Logger = log
+    workdir: Path | None = None
+    plugins: Any = None  # the PluginManager, for components that need another by name
+    _own_workdir: bool = False
+
+    @classmethod
+    def create(cls, executor: str = "threads", threads: int | None = None, seed: int = 0,
+               cache_dir: Path | None = None, quiet: bool = False, workdir: Path | None = None,
+               plugins: Any = None) -> RunContext:
+        threads = threads or default_threads()
+        return cls(executor=make_executor(executor, threads), progress=Progress(not quiet),
+                   cache_dir=Path(cache_dir) if cache_dir else default_cache_dir(),
+                   seed=seed, threads=threads, workdir=workdir, plugins=plugins)
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], label: str = "") -> list[R]:
+        """Run ``fn`` on every item through the executor, with progress; ordered results."""
+        items = list(items)
+        tr = self.progress.track(label or getattr(fn, "__name__", "work"), len(items))
+        out = []
+        for r in self.executor.map(fn, items):
+            out.append(r)
+            tr.advance()
+        return out
+
+    def scratch(self, name: str = "step") -> Path:
+        """A new empty folder for intermediate files of this run."""
+        if self.workdir is None:
+            self.workdir = Path(tempfile.mkdtemp(prefix="mvframe-"))
+            self._own_workdir = True
+        p = self.workdir / f"{name}-{uuid.uuid4().hex[:6]}"
+        p.mkdir(parents=True)
+        return p
+
+    def derive(self, scene, name: str = "edit"):
+        """An editable copy of ``scene`` staged in a new scratch folder (what editors return)."""
+        return scene.derive(self.scratch(name))
+
+    def buffers(self):
+        """The on-disk buffer cache of this run (see :mod:`mvframe.core.buffers`)."""
+        from .buffers import BufferCache
+
+        return BufferCache(self.cache_dir / "buffers", self)
+
+    def close(self) -> None:
+        """Stop the executor and remove scratch space this context created itself."""
+        self.executor.close()
+        if self._own_workdir and self.workdir is not None:
+            import shutil
+
+            shutil.rmtree(self.workdir, ignore_errors=True)
+            self.workdir = None
+            self._own_workdir = False
