@@ -27,6 +27,10 @@ class Step:
 def check_requirements(component: Component, scene: Scene, kind: str = "editor") -> None:
     """Raise :class:`RequirementError` naming what ``scene`` lacks for ``component``."""
     where = scene.root or "the previous step's output"
+    if scene.metadata.get("needs_poses"):
+        raise RequirementError(
+            f"{kind} {component.name!r}: the scene at {where} has no camera poses yet (imported "
+            "without them): run `mvframe reconstruct SCENE --out NEW` first")
     for req in getattr(component, "requires", ()):
         if req == "proxy":
             if not scene.has_proxy:

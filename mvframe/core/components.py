@@ -21,9 +21,10 @@ if TYPE_CHECKING:
 
 
 class Params(BaseModel):
-    """Base of every component's parameters: unknown fields are refused."""
+    """Base of every component's parameters: unknown fields are refused; a field's help
+    text is its ``description`` or the docstring under it."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
 
 class NoParams(Params):
@@ -44,10 +45,12 @@ class Editor(Component):
     before ``apply`` and appends the :class:`~mvframe.core.scene.EditRecord`.
 
     ``requires`` names what the input must have: ``"proxy"``, ``"lighting.sun"``,
-    ``"mask:LAYER"`` (every view... at least one view with that mask layer).
+    ``"mask:LAYER"`` (at least one view with that mask layer).
     """
 
     requires: ClassVar[tuple[str, ...]] = ()
+    #: Parameters for ``mvframe demo`` (None: the demo leaves this editor out).
+    demo_params: ClassVar[dict[str, Any] | None] = None
 
     def check(self, scene: Scene, params: Params) -> None:
         """Raise :class:`~mvframe.core.errors.InputError` when ``params`` do not fit

@@ -61,6 +61,8 @@ def default_encoding(path: str | Path) -> Encoding:
     ext = Path(path).suffix.lower()
     if ext == ".exr":
         return "linear_exr"
+    if ext == ".png" and Path(path).is_file() and _png_bit_depth(Path(path)) == 16:
+        return "srgb16"
     return "srgb8"
 
 
@@ -207,7 +209,9 @@ def write_image(path: str | Path, image: np.ndarray, encoding: Encoding | None =
         return
     import cv2
 
-    if not cv2.imwrite(str(path), np.ascontiguousarray(data[..., ::-1])):
+    # PNG level 1: most of the size of level 9 at a fraction of the time
+    if not cv2.imwrite(str(path), np.ascontiguousarray(data[..., ::-1]),
+                       [cv2.IMWRITE_PNG_COMPRESSION, 1]):
         raise OSError(f"{path}: could not write image")
 
 

@@ -109,7 +109,7 @@ class PluginManager:
         failed: set[str] = {b.plugin for b in self.broken}
         for kind, (hook, base) in KINDS.items():
             caller = getattr(self.pm.hook, hook)
-            for impl in reversed(caller.get_hookimpls()):  # registration order
+            for impl in caller.get_hookimpls():  # registration order: the first one wins
                 pname = impl.plugin_name
                 version = self._versions.get(pname, "?")
                 try:
