@@ -24,3 +24,17 @@ def mvframe_synthesizers():
     from .synth import SYNTHESIZERS
 
     return list(SYNTHESIZERS)
+
+
+@hookimpl
+def mvframe_reconstructors():
+    from .reconstruct import RECONSTRUCTORS
+
+    return list(RECONSTRUCTORS)
+
+
+@hookimpl
+def mvframe_benchmarks():
+    from .reconstruct import BENCHMARKS as reconstruct_benchmarks
+
+    return list(reconstruct_benchmarks)

@@ -17,6 +17,7 @@ from .core.components import (
     Exporter,
     NoParams,
     Params,
+    Reconstructor,
     Renderer,
     Synthesizer,
     Trainer,
@@ -39,7 +40,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Benchmark", "Buffer", "BufferCache", "BufferGenerator", "Camera", "DatasetAdapter",
     "EditRecord", "Editor", "Exporter", "Hits", "ImageReadError", "InputError", "Lighting",
-    "MvframeError", "NoParams", "Params", "Proxy", "Renderer", "RequirementError", "RunContext",
+    "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer", "RequirementError", "RunContext",
     "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
     "View", "geometry", "hookimpl", "imageio", "metrics", "__version__",
 ]

@@ -44,7 +44,7 @@ def _extra_params(kind: str, name: str, args: list[str], what: str):
     try:
         sub = cmd.make_context(f"{what} ({name})", list(args), resilient_parsing=False)
     except click.UsageError as exc:
-        raise InputError(f"{what} --format {name}: {exc.format_message()}") from None
+        raise InputError(f"{what} ({name}): {exc.format_message()}") from None
     return parse_params(cls.Params, sub.params, where=f"{what} ({name})")
 
 
@@ -198,6 +198,32 @@ def export_cmd(ctx, scene, fmt, out, overwrite):
     with atomic_directory(out, overwrite=overwrite) as tmp:
         exporter.export(s, tmp, params, rc)
     click.echo(f"exported {len(s)} views to {out} ({fmt})", err=True)
+
+
+@cli.command("reconstruct", context_settings={"ignore_unknown_options": True,
+                                              "allow_extra_args": True})
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="New scene folder.")
+@click.option("--method", default="cpu", show_default=True, help="Reconstructor to use.")
+@click.option("--overwrite", is_flag=True, help="Replace --out if it exists.")
+@click.pass_context
+def reconstruct_cmd(ctx, path, out, method, overwrite):
+    """Build the proxy of a scene or an image folder: SfM (when there are no poses), our
+    multi-view stereo and depth fusion, on the CPU. Reconstructor options follow."""
+    if not path.exists():
+        raise InputError(f"{path}: not found")
+    params = _extra_params("reconstructor", method, ctx.args, "reconstruct")
+    rec = plugins().get("reconstructor", method)
+    check_output_target(out, overwrite, inputs=(path,))
+    rc = _ctx(ctx)
+    with atomic_directory(out, overwrite=overwrite) as tmp:
+        staging = tmp / ".staging"
+        rc.workdir = tmp / ".work"
+        scene = rec.reconstruct(path, params, staging, rc)
+        scene.write_into(tmp, move_from=tmp)
+        shutil.rmtree(staging, ignore_errors=True)
+        shutil.rmtree(tmp / ".work", ignore_errors=True)
+    click.echo(f"reconstructed {len(scene)} views into {out}", err=True)
 
 
 # -- dynamic groups: one subcommand per component of a kind -----------------------------------

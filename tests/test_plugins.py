@@ -123,5 +123,6 @@ def test_hook_names_are_declared_once():
     assert set(hooks) == {
         "mvframe_editors", "mvframe_renderers", "mvframe_buffer_generators",
         "mvframe_dataset_adapters", "mvframe_exporters", "mvframe_trainers",
-        "mvframe_benchmarks", "mvframe_synthesizers", "mvframe_detect_dataset"}
+        "mvframe_benchmarks", "mvframe_synthesizers", "mvframe_reconstructors",
+        "mvframe_detect_dataset"}
     assert sys.modules["mvframe.core.hookspecs"] is hookspecs

@@ -143,3 +143,15 @@ class Synthesizer(Component):
 
     @abstractmethod
     def generate(self, params: Params, out: Path, ctx: RunContext) -> None: ...
+
+
+class Reconstructor(Component):
+    """Builds a scene's proxy from its images (``mvframe reconstruct``): structure from
+    motion when there are no poses, multi-view stereo, depth fusion into a mesh.
+
+    ``reconstruct`` receives a scene folder or an image folder and returns a new scene
+    staged in ``staging`` (the caller writes it to ``--out`` atomically)."""
+
+    @abstractmethod
+    def reconstruct(self, path: Path, params: Params, staging: Path,
+                    ctx: RunContext) -> Scene: ...

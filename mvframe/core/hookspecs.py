@@ -57,6 +57,12 @@ def mvframe_synthesizers() -> list[type]:
     (``mvframe synth NAME``)."""
 
 
+@hookspec
+def mvframe_reconstructors() -> list[type]:
+    """Return the :class:`~mvframe.core.components.Reconstructor` classes provided
+    (``mvframe reconstruct --method NAME``)."""
+
+
 @hookspec(firstresult=True)
 def mvframe_detect_dataset(path: Path) -> str | None:
     """Return the name of the adapter that reads ``path``, or None to pass.

@@ -19,6 +19,7 @@ from .components import (
     DatasetAdapter,
     Editor,
     Exporter,
+    Reconstructor,
     Renderer,
     Synthesizer,
     Trainer,
@@ -37,6 +38,7 @@ KINDS: dict[str, tuple[str, type]] = {
     "trainer": ("mvframe_trainers", Trainer),
     "benchmark": ("mvframe_benchmarks", Benchmark),
     "synthesizer": ("mvframe_synthesizers", Synthesizer),
+    "reconstructor": ("mvframe_reconstructors", Reconstructor),
 }
 
 
