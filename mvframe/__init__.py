@@ -40,7 +40,8 @@ __version__ = "0.1.0"
 __all__ = [
     "Benchmark", "Buffer", "BufferCache", "BufferGenerator", "Camera", "DatasetAdapter",
     "EditRecord", "Editor", "Exporter", "Hits", "ImageReadError", "InputError", "Lighting",
-    "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer", "RequirementError", "RunContext",
+    "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer",
+    "RequirementError", "RunContext",
     "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
     "View", "geometry", "hookimpl", "imageio", "metrics", "__version__",
 ]
