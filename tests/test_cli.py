@@ -121,12 +121,26 @@ def test_invalid_scene_json_names_the_field(scene, tmp_path, thirdparty_installe
     assert tree_hash(scene) == before
 
 
-def test_path_escaping_scene(scene, tmp_path):
+def test_path_escaping_scene(scene, tmp_path, thirdparty_installed):
     data = json.loads((scene / "scene.json").read_text())
     data["views"][0]["masks"] = {"remove": "../../etc/passwd"}
     (scene / "scene.json").write_text(json.dumps(data))
+    before = tree_hash(scene)
+    out = tmp_path / "o"
+    p = run_cli("chain", scene, "exposure", "--out", out)
+    assert_bad_input(p, "escapes the scene folder", "views.0.masks.remove", out=out)
+    assert tree_hash(scene) == before
     p = run_cli("info", scene)
-    assert_bad_input(p, "escapes the scene folder", "views.0.masks.remove")
+    assert_bad_input(p, "escapes the scene folder")
+
+
+def test_scene_without_poses_is_refused(scene, tmp_path, thirdparty_installed):
+    data = json.loads((scene / "scene.json").read_text())
+    data["metadata"]["needs_poses"] = True
+    (scene / "scene.json").write_text(json.dumps(data))
+    out = tmp_path / "o"
+    p = run_cli("chain", scene, "exposure", "--out", out)
+    assert_bad_input(p, "no camera poses", "mvframe reconstruct", out=out)
 
 
 def test_missing_image_names_file_and_view(scene, tmp_path, thirdparty_installed):

@@ -92,7 +92,7 @@ class RaycastParams(Params):
     triangles: int = Field(1_000_000, gt=0, description="triangles in the test mesh")
     rays: int = Field(1_000_000, gt=0, description="rays cast")
     threads: int = Field(2, ge=1, description="threads for both ray casters")
-    repeats: int = Field(3, ge=1, description="casts timed (the best is reported)")
+    repeats: int = Field(5, ge=1, description="casts timed (the best is reported)")
 
 
 class RaycastBenchmark(Benchmark):
@@ -121,13 +121,6 @@ class RaycastBenchmark(Benchmark):
         t0 = time.perf_counter()
         proxy._embree()
         build_ours = time.perf_counter() - t0
-        times = []
-        for _ in range(params.repeats):
-            t0 = time.perf_counter()
-            hits = proxy.intersect(o, d)
-            times.append(time.perf_counter() - t0)
-        ours = min(times)
-
         t0 = time.perf_counter()
         rs = o3d.t.geometry.RaycastingScene(nthreads=params.threads)
         rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
@@ -135,12 +128,16 @@ class RaycastBenchmark(Benchmark):
         rays = o3d.core.Tensor(np.concatenate([o, d], axis=1))
         rs.cast_rays(rays[:1], nthreads=params.threads)  # builds its BVH
         build_o3d = time.perf_counter() - t0
-        times = []
+        # Alternate the two so that load from other processes hits both alike; best of N.
+        mine, other = [], []
         for _ in range(params.repeats):
             t0 = time.perf_counter()
+            hits = proxy.intersect(o, d)
+            mine.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
             ans = rs.cast_rays(rays, nthreads=params.threads)
-            times.append(time.perf_counter() - t0)
-        theirs = min(times)
+            other.append(time.perf_counter() - t0)
+        ours, theirs = min(mine), min(other)
         t_o3d = ans["t_hit"].numpy()
         both = hits.hit & np.isfinite(t_o3d)
         agree = float((hits.hit == np.isfinite(t_o3d)).mean())
@@ -199,6 +196,9 @@ class ULRBenchmark(Benchmark):
             for v in scene.views:
                 bc.get(DepthBuffer, scene, v)
             depth_time = time.perf_counter() - t0
+            from ._ulr_kernels import warm_up
+
+            warm_up()  # JIT compilation (cached on disk after the first run) is not timed
             r = ULR()
             p = r.Params()
             ids = scene.view_ids[:: max(1, len(scene) // params.frames)][: params.frames]

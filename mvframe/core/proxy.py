@@ -22,23 +22,40 @@ from .errors import SceneFormatError
 RAY_BATCH = 65536
 
 
-@dataclass(frozen=True)
+@dataclass
 class Hits:
     """Result of :meth:`Proxy.intersect` for N rays.
 
     ``t`` (N,) distance along the ray (inf where missed), ``face`` (N,) triangle index (-1
-    where missed), ``normal`` (N, 3) unit geometric normal of the hit face facing the ray
-    origin (zeros where missed), ``uv`` (N, 2) barycentric coordinates of the hit.
+    where missed), ``uv`` (N, 2) barycentric coordinates of the hit, ``normal`` (N, 3) unit
+    geometric normal of the hit face turned towards the ray origin (zeros where missed;
+    computed on first access).
     """
 
     t: np.ndarray
     face: np.ndarray
-    normal: np.ndarray
     uv: np.ndarray
+    _face_normals: np.ndarray
+    _directions: np.ndarray
+    _normal: np.ndarray | None = None
 
     @property
     def hit(self) -> np.ndarray:
         return self.face >= 0
+
+    @property
+    def normal(self) -> np.ndarray:
+        if self._normal is None:
+            n = len(self.face)
+            normal = np.zeros((n, 3), dtype=np.float32)
+            hit = self.face >= 0
+            if hit.any():
+                nrm = self._face_normals[self.face[hit]].astype(np.float32)
+                flip = np.einsum("ij,ij->i", nrm, self._directions[hit]) > 0
+                nrm[flip] *= -1
+                normal[hit] = nrm
+            self._normal = normal
+        return self._normal
 
 
 class Proxy:
@@ -185,22 +202,21 @@ class Proxy:
                 o = o + d * np.float32(t_min)
             r = scene.run(o, d, output=1)
             prim = r["primID"]
-            hit = prim >= 0
-            face[s] = np.where(hit, prim, -1)
-            t[s] = np.where(hit, r["tfar"] + np.float32(t_min), np.inf)
+            miss = prim < 0
+            face[s] = prim
+            tf = r["tfar"]
+            if t_min > 0:
+                tf += np.float32(t_min)
+            tf[miss] = np.inf
+            t[s] = tf
             uv[s, 0] = r["u"]
             uv[s, 1] = r["v"]
 
         if n:
             self._map(run, n)
-        normal = np.zeros((n, 3), dtype=np.float32)
-        hit = face >= 0
-        if hit.any():
-            nrm = self.face_normals[face[hit]].astype(np.float32)
-            flip = np.einsum("ij,ij->i", nrm, directions[hit]) > 0
-            nrm[flip] *= -1
-            normal[hit] = nrm
-        return Hits(t=t, face=face, normal=normal, uv=uv)
+        face[face < 0] = -1
+        return Hits(t=t, face=face, uv=uv, _face_normals=self.face_normals,
+                    _directions=directions)
 
     def occluded(self, origins: np.ndarray, directions: np.ndarray,
                  t_min: float = 0.0, t_max: float | np.ndarray = np.inf) -> np.ndarray:

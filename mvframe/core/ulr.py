@@ -21,7 +21,6 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from . import geometry
 from .camera import Camera
 from .components import BufferGenerator, Params, Renderer
 from .context import RunContext
@@ -82,62 +81,53 @@ class ULR(Renderer):
         P = (origin + dirs[valid] * hits.t[valid, None].astype(np.float64))
         m = len(valid)
         k = params.k
-        keep = k + 1
-        Pf = P.astype(np.float32)
+        Pf = np.ascontiguousarray(P, dtype=np.float32)
         to_novel = Pf - camera.center.astype(np.float32)
         dist_n = np.linalg.norm(to_novel, axis=1)
-        dir_n = to_novel / np.maximum(dist_n, 1e-12)[:, None]
+        dir_n = np.ascontiguousarray(to_novel / np.maximum(dist_n, 1e-12)[:, None])
         cache = ctx.buffers()
         skip = set(exclude)
         views = [v for v in scene.views if v.id not in skip]
-        # Running k+1 best per pixel: penalty, view index, visibility, sample position.
-        pen = np.full((keep, m), np.inf, dtype=np.float32)
-        idx = np.full((keep, m), -1, dtype=np.int32)
-        vis = np.zeros((keep, m), dtype=np.float32)
-        su = np.zeros((keep, m), dtype=np.float32)
-        sv = np.zeros((keep, m), dtype=np.float32)
-        block = max(1, min(16, (64 << 20) // max(1, 16 * m)))  # views merged at once
-        cols = np.arange(m)[None, :]
-        for b0 in range(0, len(views), block):
-            rows = [_view_penalties(cache, scene, views[vi], vi, Pf, dir_n, dist_n, params)
-                    for vi in range(b0, min(len(views), b0 + block))]
-            rows = [r for r in rows if r is not None]
-            if not rows:
+        # Running k+1 best per pixel, sorted by penalty: (M, k+1) penalty, view index,
+        # visibility and sample position; views stream through one at a time.
+        keep = k + 1
+        pen = np.full((m, keep), np.inf, dtype=np.float32)
+        idx = np.full((m, keep), -1, dtype=np.int32)
+        vis = np.zeros((m, keep), dtype=np.float32)
+        su = np.zeros((m, keep), dtype=np.float32)
+        sv = np.zeros((m, keep), dtype=np.float32)
+        for vi, view in enumerate(views):
+            cam = view.camera
+            if not _sees_any(cam, Pf):
                 continue
-            allp = np.concatenate([pen] + [r[0][None] for r in rows])
-            order = np.argpartition(allp, keep - 1, axis=0)[:keep]
-            pen = allp[order, cols]
-            idx = np.concatenate([idx] + [np.full((1, m), r[1], np.int32) for r in rows])[
-                order, cols]
-            vis = np.concatenate([vis] + [r[2][None] for r in rows])[order, cols]
-            su = np.concatenate([su] + [r[3][None] for r in rows])[order, cols]
-            sv = np.concatenate([sv] + [r[4][None] for r in rows])[order, cols]
-        uvs = np.stack([su, sv], axis=-1)
+            depth = cache.get(DepthBuffer, scene, view).data[..., 0]
+            _kernels().insert_view(
+                Pf, dir_n, dist_n, cam.R.astype(np.float32), cam.t.astype(np.float32),
+                cam.center.astype(np.float32), np.float32(cam.fx), np.float32(cam.fy),
+                np.float32(cam.cx), np.float32(cam.cy), cam.width, cam.height,
+                np.ascontiguousarray(depth), vi, np.float32(params.visibility_tolerance),
+                np.float32(params.visibility_falloff), np.float32(params.resolution_weight),
+                pen, idx, vis, su, sv)
 
         # ULR weights from the k best, threshold = the (k+1)-th penalty
-        srt = np.argsort(pen, axis=0)
-        cols = np.arange(m)[None, :]
-        pen, idx, vis, uvs = pen[srt, cols], idx[srt, cols], vis[srt, cols], uvs[srt, cols]
-        best, thr = pen[:k], pen[k]
+        best, thr = pen[:, :k], pen[:, k]
         finite = np.isfinite(best)
-        fallback = np.where(finite, best, 0).max(axis=0) * 2.0 + 1e-3
+        fallback = np.where(finite, best, 0).max(axis=1) * 2.0 + 1e-3
         thr = np.where(np.isfinite(thr), thr, fallback)
-        wts = np.where(finite, 1.0 - best / np.maximum(thr, 1e-12), 0.0) * vis[:k]
-        wts = np.maximum(wts, 0.0).astype(np.float32)
-        total = wts.sum(axis=0)
+        wts = np.where(finite, 1.0 - best / np.maximum(thr, 1e-12)[:, None], 0.0) * vis[:, :k]
+        wts = np.ascontiguousarray(np.maximum(wts, 0.0), dtype=np.float32)
+        total = wts.sum(axis=1)
 
         color = np.zeros((m, 3), dtype=np.float32)
-        top = idx[:k]
+        top = np.ascontiguousarray(idx[:, :k])
         used = np.unique(top[wts > 0])
         from concurrent.futures import ThreadPoolExecutor
 
+        su_k, sv_k = np.ascontiguousarray(su[:, :k]), np.ascontiguousarray(sv[:, :k])
         with ThreadPoolExecutor(max(1, min(ctx.threads, 4))) as pool:
             images = pool.map(lambda i: views[i].image(), used)  # decode ahead, in order
             for vi, img in zip(used, images, strict=True):
-                sel = (top == vi) & (wts > 0)
-                rows_k, px = np.nonzero(sel)
-                samples = geometry.bilinear_sample(img, uvs[rows_k, px])
-                color[px] += samples * wts[rows_k, px, None]  # one slot per pixel per view
+                _kernels().accumulate_view(img, int(vi), top, wts, su_k, sv_k, color)
         covered = total > 0
         color[covered] /= total[covered, None]
 
@@ -151,34 +141,21 @@ class ULR(Renderer):
                                         "depth": depth_n.reshape(h, w)}
 
 
-def _view_penalties(cache, scene: Scene, view: View, vi: int, P: np.ndarray, dir_n: np.ndarray,
-                    dist_n: np.ndarray, params: ULRParams):
-    """ULR penalty (inf where unusable), soft visibility and sample position of the
-    points P (M, 3) float32 in one input view; None when the view sees none of them."""
-    cam = view.camera
-    R = cam.R.astype(np.float32)
-    pc = P @ R.T + cam.t.astype(np.float32)
-    z = pc[:, 2]
-    front = z > 1e-6
-    if not front.any():
-        return None
-    zs = np.where(front, z, 1.0)
-    u = cam.fx * pc[:, 0] / zs + cam.cx
-    v = cam.fy * pc[:, 1] / zs + cam.cy
-    inside = front & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-    if not inside.any():
-        return None
-    depth = cache.get(DepthBuffer, scene, view).data[..., 0]
-    col = np.clip(u.astype(np.int32), 0, cam.width - 1)
-    row = np.clip(v.astype(np.int32), 0, cam.height - 1)
-    d = depth[row, col]
-    rel = np.abs(zs - d) / zs
-    vis = np.clip(1.0 - (rel - params.visibility_tolerance) / params.visibility_falloff, 0, 1)
-    vis[(d <= 0) | ~inside] = 0.0
-    to_in = P - cam.center.astype(np.float32)
-    dist_i = np.linalg.norm(to_in, axis=1)
-    cosang = np.einsum("ij,ij->i", to_in, dir_n) / np.maximum(dist_i, 1e-12)
-    p = np.arccos(np.clip(cosang, -1.0, 1.0))
-    p += params.resolution_weight * np.maximum(0.0, dist_i - dist_n) / np.maximum(dist_n, 1e-12)
-    p[vis <= 0] = np.inf
-    return p.astype(np.float32), vi, vis.astype(np.float32), u, v
+
+def _sees_any(cam: Camera, P: np.ndarray, stride: int = 64) -> bool:
+    """Cheap test on a subsample of P (M, 3): could this view see any of the points?"""
+    uv, z = cam.project(P[::stride])
+    return bool(((z > 0) & cam.in_image(uv)).any()) or len(P) <= stride
+
+
+_KERNELS = None
+
+
+def _kernels():
+    """The numba kernels, compiled on first use (and cached on disk)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from . import _ulr_kernels
+
+        _KERNELS = _ulr_kernels
+    return _KERNELS
