@@ -7,6 +7,7 @@ to rely on.
 from __future__ import annotations
 
 from .core import geometry, imageio, metrics
+from .core.benchmarks import machine_info, measure
 from .core.buffers import Buffer, BufferCache
 from .core.camera import Camera
 from .core.components import (
@@ -43,5 +44,6 @@ __all__ = [
     "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer",
     "RequirementError", "RunContext",
     "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
-    "View", "geometry", "hookimpl", "imageio", "metrics", "__version__",
+    "View", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics",
+    "__version__",
 ]

@@ -52,6 +52,35 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def measure(fn, *args, interval: float = 0.02, **kwargs):
+    """Run ``fn(*args, **kwargs)``; returns ``(result, seconds, peak_memory_mb)`` where the
+    peak is the largest resident set size of this process sampled while ``fn`` ran (MiB),
+    so methods measured one after another in one process each get their own figure."""
+    import threading
+
+    import psutil
+
+    proc = psutil.Process()
+    peak = [proc.memory_info().rss]
+    stop = threading.Event()
+
+    def sample() -> None:
+        while not stop.wait(interval):
+            peak[0] = max(peak[0], proc.memory_info().rss)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    t0 = time.perf_counter()
+    try:
+        result = fn(*args, **kwargs)
+    finally:
+        seconds = time.perf_counter() - t0
+        stop.set()
+        th.join()
+        peak[0] = max(peak[0], proc.memory_info().rss)
+    return result, seconds, peak[0] / 2**20
+
+
 def print_results(result: dict[str, Any]) -> None:
     """A table of ``results`` (method x metric) on stdout."""
     res = result.get("results", {})

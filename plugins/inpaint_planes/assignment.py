@@ -1,0 +1,221 @@
+"""Pixel-plane assignment through plane-intersection zones (thesis 3.3.2, eq. 3.4-3.6).
+
+The intersection lines of the scene's planes, reprojected into an image, cut it into a
+few zones, each identified by a bitwise code (one bit per line: which side of it a pixel
+lies on). Each zone gets one plane by minimising eq. 3.6 with a greedy depth-first search
+in the tree of labellings, so plane boundaries follow the exact intersection lines.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import mvframe
+
+from .planes import Plane
+
+
+@dataclass
+class Line3D:
+    """Intersection line of planes ``a`` and ``b``: ``point + s * direction``."""
+
+    a: int
+    b: int
+    point: np.ndarray
+    direction: np.ndarray
+
+
+@dataclass
+class Assignment:
+    """Result for one view: ``plane`` (H, W) int plane index per pixel (-1: none),
+    ``zones`` (H, W) int zone index, ``zone_plane`` (Z,) the label of each zone, the
+    ``energy`` of eq. 3.6 and the lines that cut the image."""
+
+    plane: np.ndarray
+    zones: np.ndarray
+    zone_plane: np.ndarray
+    energy: float
+    lines: list[Line3D]
+
+
+def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
+                       max_points: int = 4000, seed: int = 0) -> list[Line3D]:
+    """3D intersection lines of plane pairs that meet where both have support.
+
+    A pair is kept when it is not near-parallel and the line passes within ``near`` of
+    both planes' inlier points, so lines of planes that never meet in the scene do not
+    cut images needlessly.
+    """
+    rng = np.random.default_rng(seed)
+    sub = []
+    for p in planes:
+        pts = p.points
+        if len(pts) > max_points:
+            pts = pts[rng.choice(len(pts), max_points, replace=False)]
+        sub.append(pts)
+    cos_par = np.cos(np.radians(parallel_degrees))
+    lines = []
+    for i in range(len(planes)):
+        for j in range(i + 1, len(planes)):
+            ni, nj = planes[i].normal, planes[j].normal
+            if abs(ni @ nj) > cos_par:
+                continue
+            direction = np.cross(ni, nj)
+            direction /= np.linalg.norm(direction)
+            A = np.stack([ni, nj, direction])
+            point = np.linalg.solve(A, [planes[i].d, planes[j].d, 0.0])
+
+            def gap(pts, point=point, direction=direction):
+                r = pts - point
+                return np.linalg.norm(r - np.outer(r @ direction, direction), axis=1).min()
+
+            if gap(sub[i]) < near and gap(sub[j]) < near:
+                lines.append(Line3D(i, j, point, direction))
+    return lines
+
+
+def image_line(camera: mvframe.Camera, line: Line3D) -> np.ndarray:
+    """The homogeneous 2D line (3,) of a 3D line seen by ``camera`` (pixel-centre
+    coordinates): the cross product of the images of two of its points."""
+    P = camera.K @ np.hstack([camera.R, camera.t[:, None]])
+    p1 = P @ np.append(line.point, 1.0)
+    p2 = P @ np.append(line.point + line.direction, 1.0)
+    l = np.cross(p1, p2)
+    n = np.linalg.norm(l[:2])
+    return l / n if n > 0 else l
+
+
+def zone_codes(camera: mvframe.Camera, lines: list[Line3D]):
+    """Bitwise zone codes (H, W) int64 (bit k: side of line k) for the lines that cross
+    the image, and the list of those lines."""
+    w, h = camera.width, camera.height
+    corners = np.array([[0, 0, 1], [w, 0, 1], [0, h, 1], [w, h, 1]], float)
+    crossing = []
+    for ln in lines:
+        l = image_line(camera, ln)
+        s = corners @ l
+        if s.min() < 0 < s.max():
+            crossing.append((ln, l))
+    crossing = crossing[:62]
+    u = np.arange(w) + 0.5
+    v = np.arange(h) + 0.5
+    code = np.zeros((h, w), dtype=np.int64)
+    for k, (_, l) in enumerate(crossing):
+        side = (l[0] * u[None, :] + l[1] * v[:, None] + l[2]) > 0
+        code |= side.astype(np.int64) << k
+    return code, [c[0] for c in crossing]
+
+
+def pixel_planes(planes: list[Plane], camera: mvframe.Camera, depth: np.ndarray,
+                 tolerance: float) -> np.ndarray:
+    """Closest plane (H, W) int of each pixel's proxy point, -1 where the proxy is not hit
+    or no plane lies within ``tolerance`` (the noisy association of Fig. 3.4)."""
+    h, w = depth.shape
+    uv = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
+    valid = depth > 0
+    X = camera.unproject(uv[valid], depth[valid].astype(np.float64))
+    out = np.full((h, w), -1, dtype=np.int32)
+    if not planes or not valid.any():
+        return out
+    dist = np.abs(np.stack([p.distance(X) for p in planes], axis=1))
+    best = dist.argmin(axis=1)
+    ok = dist[np.arange(len(best)), best] < tolerance
+    out[valid] = np.where(ok, best, -1)
+    return out
+
+
+def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera,
+                depth: np.ndarray, target: np.ndarray, tolerance: float,
+                parallel_degrees: float = 15.0, node_budget: int = 20000) -> Assignment:
+    """Assign every pixel of one view to a plane (eq. 3.4-3.6).
+
+    ``depth`` (H, W) proxy z-depth (0: empty), ``target`` (H, W) bool pixels to inpaint
+    (excluded from the compactness counts: only source pixels vote).
+    """
+    h, w = depth.shape
+    code, crossing = zone_codes(camera, lines)
+    codes, zones = np.unique(code.ravel(), return_inverse=True)
+    zones = zones.reshape(h, w).astype(np.int32)
+    nz, npl = len(codes), len(planes)
+    if npl == 0:
+        return Assignment(np.full((h, w), -1, np.int32), zones, np.full(nz, -1), 0.0, crossing)
+    assoc = pixel_planes(planes, camera, depth, tolerance)
+    assoc[target] = -1
+    # P_N(z, pi): pixels of zone z associated to pi or to any plane parallel to it (eq. 3.4)
+    counts = np.zeros((nz, npl))
+    ok = assoc >= 0
+    np.add.at(counts, (zones[ok], assoc[ok]), 1)
+    normals = np.array([p.normal for p in planes])
+    parallel = np.abs(normals @ normals.T) > np.cos(np.radians(parallel_degrees))
+    PN = counts @ parallel.T.astype(float)
+    e_z = PN.max(axis=1, keepdims=True) - PN  # (Z, planes): eq. 3.4 for every label
+
+    # connected zones: adjacent pixels whose codes differ by exactly one bit (eq. 3.5)
+    allowed: dict[tuple[int, int], set[int]] = {}
+    for a, b in ((zones[:, :-1], zones[:, 1:]), (zones[:-1, :], zones[1:, :])):
+        diff = a != b
+        pairs = np.unique(np.stack([np.minimum(a[diff], b[diff]),
+                                    np.maximum(a[diff], b[diff])], 1), axis=0)
+        for zi, zj in pairs:
+            x = int(codes[zi] ^ codes[zj])
+            if x and x & (x - 1) == 0:
+                ln = crossing[x.bit_length() - 1]
+                allowed[(int(zi), int(zj))] = {ln.a, ln.b}
+    neighbours: dict[int, list[tuple[int, set[int]]]] = {z: [] for z in range(nz)}
+    for (zi, zj), C in allowed.items():
+        neighbours[zi].append((zj, C))
+        neighbours[zj].append((zi, C))
+
+    labels, energy = _greedy_search(e_z, neighbours, node_budget)
+    if labels is None:  # no labelling satisfies every intersection: drop eq. 3.5
+        labels = e_z.argmin(axis=1)
+        energy = float(e_z[np.arange(nz), labels].sum())
+    plane = np.asarray(labels, dtype=np.int32)[zones]
+    return Assignment(plane, zones, np.asarray(labels), energy, crossing)
+
+
+def _greedy_search(e_z: np.ndarray, neighbours, budget: int):
+    """Depth-first search over zone labellings, zones by decreasing evidence, labels by
+    increasing e_z; branches violating eq. 3.5 (infinite cost) are cut; the best complete
+    labelling within ``budget`` nodes is returned (the first one is the greedy one)."""
+    nz, npl = e_z.shape
+    order = np.argsort(-(e_z.max(axis=1)), kind="stable")
+    label = np.full(nz, -1)
+    best: list = [None, np.inf]
+    nodes = [0]
+    lower = np.concatenate([np.cumsum(e_z.min(axis=1)[order][::-1])[::-1], [0.0]])
+
+    def feasible(z: int, lab: int) -> bool:
+        for zj, C in neighbours[z]:
+            lj = label[zj]
+            if lj >= 0 and not (lab in C and lj in C):
+                return False
+        return True
+
+    def visit(i: int, cost: float) -> None:
+        if nodes[0] >= budget or cost + lower[i] >= best[1]:
+            return
+        if i == nz:
+            best[0], best[1] = label.copy(), cost
+            return
+        z = int(order[i])
+        for lab in np.argsort(e_z[z], kind="stable"):
+            nodes[0] += 1
+            if feasible(z, int(lab)):
+                label[z] = lab
+                visit(i + 1, cost + float(e_z[z, lab]))
+                label[z] = -1
+            if nodes[0] >= budget:
+                return
+
+    import sys
+
+    old = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(old, nz + 100))
+    try:
+        visit(0, 0.0)
+    finally:
+        sys.setrecursionlimit(old)
+    return best[0], best[1]

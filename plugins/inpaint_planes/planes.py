@@ -1,0 +1,252 @@
+"""Planes of the scene for rectified inpainting (thesis 3.3.1): RANSAC plane detection on
+proxy points, hierarchical clustering with the distance of eq. 3.1, the ground plane from
+the median camera up, the main direction, and the oriented plane bases of eq. 3.2-3.3."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import mvframe
+
+
+@dataclass
+class Plane:
+    """A plane ``n . X = d`` (unit normal ``n``) with its oriented basis and support.
+
+    ``u, v`` (eq. 3.2) span the plane, ``n = u x v``; ``origin`` is the projection of the
+    support centroid; ``points`` (N, 3) are its inlier points (kept for extents and tests).
+    """
+
+    normal: np.ndarray
+    d: float
+    points: np.ndarray
+    u: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    v: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    is_ground: bool = False
+
+    @property
+    def support(self) -> int:
+        return len(self.points)
+
+    def distance(self, X: np.ndarray) -> np.ndarray:
+        """Signed distances of points (..., 3) to the plane."""
+        return X @ self.normal - self.d
+
+    def intersect_rays(self, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Ray parameter s of the intersection of rays ``origin + s * dir`` (dir (..., 3))
+        with the plane; inf for rays parallel to it or hitting it behind the origin."""
+        den = directions @ self.normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (self.d - origin @ self.normal) / den
+        return np.where((np.abs(den) > 1e-9) & (s > 0), s, np.inf)
+
+    def to_plane_coords(self, X: np.ndarray) -> np.ndarray:
+        """(..., 3) world points to (..., 2) plane coordinates along (u, v) from origin."""
+        r = X - self.origin
+        return np.stack([r @ self.u, r @ self.v], axis=-1)
+
+    def from_plane_coords(self, ab: np.ndarray) -> np.ndarray:
+        """(..., 2) plane coordinates to (..., 3) world points."""
+        return self.origin + ab[..., :1] * self.u + ab[..., 1:2] * self.v
+
+
+def sample_surface(proxy: mvframe.Proxy, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Area-weighted random points (count, 3) on the proxy surface, plus its vertices."""
+    tri = proxy.vertices[proxy.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if area.sum() <= 0:
+        return proxy.vertices.copy()
+    f = rng.choice(len(tri), size=count, p=area / area.sum())
+    a, b = rng.random(count), rng.random(count)
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    t = tri[f]
+    pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+    return np.concatenate([pts, proxy.vertices])
+
+
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane (unit normal, d) through points (N, 3), N >= 3."""
+    c = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    n = vt[2]
+    return n, float(n @ c)
+
+
+def ransac_planes(points: np.ndarray, threshold: float, min_support: int,
+                  max_planes: int = 30, hypotheses: int = 256, rounds: int = 8,
+                  rng: np.random.Generator | None = None) -> list[tuple[np.ndarray, float,
+                                                                        np.ndarray]]:
+    """Sequential RANSAC: repeatedly the plane with the most inliers within ``threshold``,
+    refitted by least squares, its inliers removed, until fewer than ``min_support``.
+
+    Hypotheses are evaluated in vectorised batches. Returns ``[(normal, d, inlier_index)]``.
+    """
+    rng = rng or np.random.default_rng(0)
+    remaining = np.arange(len(points))
+    out = []
+    while len(remaining) >= max(3, min_support) and len(out) < max_planes:
+        P = points[remaining]
+        best_count, best = 0, None
+        for _ in range(rounds):
+            tri = P[rng.integers(0, len(P), size=(hypotheses, 3))]
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            ln = np.linalg.norm(n, axis=1)
+            ok = ln > 1e-12
+            if not ok.any():
+                continue
+            n = n[ok] / ln[ok, None]
+            d = np.einsum("ij,ij->i", n, tri[ok, 0])
+            counts = (np.abs(P @ n.T - d) < threshold).sum(axis=0)
+            i = int(np.argmax(counts))
+            if counts[i] > best_count:
+                best_count, best = int(counts[i]), (n[i], d[i])
+        if best is None or best_count < min_support:
+            break
+        n, d = best
+        for _ in range(2):  # refit on inliers, re-collect
+            inl = np.abs(P @ n - d) < threshold
+            n, d = fit_plane(P[inl])
+        inl = np.abs(P @ n - d) < threshold
+        if inl.sum() < min_support:
+            break
+        out.append((n, d, remaining[inl]))
+        remaining = remaining[~inl]
+    return out
+
+
+def plane_distance(n1, d1, n2, d2, alpha: float) -> float:
+    """Eq. 3.1: (1 - n1.n2) + chi(|d1 - d2|).
+
+    The thesis writes chi_E for E = {x < alpha}; read as a barrier, chi is 0 while the
+    offsets differ by less than ``alpha`` (30 cm outdoors, 10 cm indoors) and infinite
+    beyond, so planes at different offsets are never merged. Normals are oriented
+    consistently beforehand (see :func:`orient_normals`).
+    """
+    return float((1.0 - n1 @ n2) + (0.0 if abs(d1 - d2) < alpha else np.inf))
+
+
+def orient_normals(planes: list[tuple[np.ndarray, float, np.ndarray]], viewpoint: np.ndarray):
+    """Flip each plane so that ``viewpoint`` (e.g. the camera centroid) is on its positive
+    side; consistent orientation makes eq. 3.1 meaningful."""
+    out = []
+    for n, d, idx in planes:
+        if n @ viewpoint - d < 0:
+            n, d = -n, -d
+        out.append((n, d, idx))
+    return out
+
+
+def cluster_planes(planes, points: np.ndarray, alpha: float,
+                   max_angle_degrees: float = 10.0) -> list[tuple[np.ndarray, float, np.ndarray]]:
+    """Hierarchical (complete-linkage) clustering of planes with the distance of eq. 3.1,
+    cut where normals differ by more than ``max_angle_degrees``; each cluster is refitted
+    on the union of its inliers."""
+    if len(planes) <= 1:
+        return list(planes)
+    from scipy.cluster.hierarchy import fcluster, linkage
+    from scipy.spatial.distance import squareform
+
+    k = len(planes)
+    D = np.zeros((k, k))
+    for i in range(k):
+        for j in range(i + 1, k):
+            D[i, j] = D[j, i] = plane_distance(planes[i][0], planes[i][1], planes[j][0],
+                                               planes[j][1], alpha)
+    cut = 1.0 - np.cos(np.radians(max_angle_degrees))
+    D = np.minimum(D, 1e6)
+    labels = fcluster(linkage(squareform(D, checks=False), "complete"), t=cut,
+                      criterion="distance")
+    out = []
+    for lab in np.unique(labels):
+        members = [planes[i] for i in np.flatnonzero(labels == lab)]
+        idx = np.concatenate([m[2] for m in members])
+        n, d = fit_plane(points[idx])
+        if n @ members[0][0] < 0:
+            n, d = -n, -d
+        out.append((n, d, idx))
+    out.sort(key=lambda p: -len(p[2]))
+    return out
+
+
+def orient_bases(planes: list[Plane], up: np.ndarray,
+                 vertical_tolerance_degrees: float = 20.0) -> np.ndarray:
+    """Mark the ground, compute the main direction and set each plane's basis (eq. 3.2).
+
+    Ground: the plane whose normal has the highest dot product with ``up``. Main
+    direction m_d: the intersection of the ground with the best-supported near-vertical
+    plane (ground normal x wall normal); without a wall, any horizontal direction.
+    Returns m_d (3,).
+    """
+    up = up / np.linalg.norm(up)
+    if not planes:
+        return np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
+    g = int(np.argmax([p.normal @ up for p in planes]))
+    ground_n = planes[g].normal if planes[g].normal @ up > 0.5 else up
+    for i, p in enumerate(planes):
+        p.is_ground = i == g and p.normal @ up > 0.5
+    sin_tol = np.sin(np.radians(vertical_tolerance_degrees))
+    walls = [p for p in planes if abs(p.normal @ up) < sin_tol]
+    if walls:
+        wall = max(walls, key=lambda p: p.support)
+        md = np.cross(ground_n, wall.normal)
+    else:
+        md = np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
+    md = md / np.linalg.norm(md)
+    for p in planes:
+        n = p.normal
+        u = md - (n @ md) * n  # eq. 3.2
+        if np.linalg.norm(u) < 0.2:  # m_d nearly normal to the plane: use the ground normal
+            u = ground_n - (n @ ground_n) * n
+            if np.linalg.norm(u) < 1e-6:
+                u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        u = u / np.linalg.norm(u)
+        v = np.cross(n, u)
+        p.u, p.v = u, v / np.linalg.norm(v)
+        c = p.points.mean(axis=0)
+        p.origin = c - p.distance(c) * n
+    return md
+
+
+def estimate_planes(scene: mvframe.Scene, *, samples: int = 60000, threshold: float | None = None,
+                    alpha: float | None = None, min_support_fraction: float = 0.01,
+                    max_planes: int = 12, seed: int = 0) -> list[Plane]:
+    """The scene's planes, ready for rectification (thesis 3.3.1).
+
+    Thresholds follow the scene's scale: in metric scenes ``threshold`` = 2 cm and
+    ``alpha`` = 30 cm (the thesis' outdoor value); otherwise 0.2 % and 3 % of
+    ``scene.extent()``.
+    """
+    if not scene.has_proxy:
+        raise mvframe.RequirementError("planes need a proxy: run `mvframe reconstruct` first")
+    rng = np.random.default_rng(seed)
+    pts = sample_surface(scene.proxy, samples, rng)
+    ext = scene.extent()
+    metric = scene.metric_scale
+    if threshold is None:
+        threshold = 0.02 / metric if metric else 0.002 * ext
+    if alpha is None:
+        alpha = 0.30 / metric if metric else 0.03 * ext
+    raw = ransac_planes(pts, threshold, max(10, int(min_support_fraction * len(pts))),
+                        max_planes=max_planes * 3, rng=rng)
+    centre = np.mean([c.center for c in scene.cameras], axis=0)
+    raw = orient_normals(raw, centre)
+    merged = cluster_planes(raw, pts, alpha)[:max_planes]
+    planes = [Plane(normal=n, d=d, points=pts[idx]) for n, d, idx in merged]
+    orient_bases(planes, scene.up)
+    return planes
+
+
+def image_basis(plane: Plane, camera: mvframe.Camera, uv: np.ndarray) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
+    """Eq. 3.3: image-space basis vectors u_i, v_i (..., 2) at pixels uv (..., 2):
+    C(P(x, y) + u) - (x, y) with P the plane point seen at (x, y) and C the projection."""
+    o, d = camera.rays(uv)
+    s = plane.intersect_rays(o, d)
+    P = o + d * np.where(np.isfinite(s), s, np.nan)[..., None]
+    ui = camera.project(P + plane.u)[0] - uv
+    vi = camera.project(P + plane.v)[0] - uv
+    return ui, vi

@@ -1,0 +1,90 @@
+"""The inpainted proxy (thesis 3.4.3.3): remove the removed objects' vertices from the
+mesh, then fill the holes with the planes of the rectified images (a vertex every 10
+rectified pixels)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mvframe
+
+from .planes import Plane
+
+
+def clean_proxy(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.RunContext,
+                rel_tol: float = 0.02) -> mvframe.Proxy:
+    """The proxy without the selected objects.
+
+    A vertex that projects (unoccluded) into a target of some view is potentially invalid;
+    one that projects into a source pixel of some view is visible; vertices potentially
+    invalid and never visible are removed with their triangles.
+    """
+    proxy = scene.proxy
+    V = proxy.vertices
+    maybe_invalid = np.zeros(len(V), bool)
+    visible = np.zeros(len(V), bool)
+    for view in scene.views:
+        cam = view.camera
+        uv, z = cam.project(V)
+        inside = (z > 0) & cam.in_image(uv)
+        if not inside.any():
+            continue
+        depth = ctx.buffers().get("depth", scene, view).data[..., 0]
+        idx = np.flatnonzero(inside)
+        col = uv[idx, 0].astype(int)
+        row = uv[idx, 1].astype(int)
+        seen = np.abs(depth[row, col] - z[idx]) < rel_tol * z[idx]
+        idx, col, row = idx[seen], col[seen], row[seen]
+        m = masks.get(view.id)
+        tgt = m[row, col] if m is not None else np.zeros(len(idx), bool)
+        maybe_invalid[idx[tgt]] = True
+        visible[idx[~tgt]] = True
+    invalid = maybe_invalid & ~visible
+    keep = ~invalid[proxy.faces].any(axis=1)
+    used = np.unique(proxy.faces[keep])
+    remap = np.full(len(V), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    extra = {k: getattr(proxy, k)[used] for k in ("vertex_colors", "albedo", "confidence")
+             if getattr(proxy, k) is not None}
+    return mvframe.Proxy(V[used], remap[proxy.faces[keep]], **extra)
+
+
+def plane_patch(plane: Plane, box: np.ndarray, spacing: float):
+    """A grid mesh (vertices (N, 3), faces (M, 3)) on ``plane`` over the plane-coordinate
+    box (a0, b0, a1, b1), one vertex every ``spacing``, faces oriented along the normal."""
+    na = max(2, int(np.ceil((box[2] - box[0]) / spacing)) + 1)
+    nb = max(2, int(np.ceil((box[3] - box[1]) / spacing)) + 1)
+    a = np.linspace(box[0], box[2], na)
+    b = np.linspace(box[1], box[3], nb)
+    aa, bb = np.meshgrid(a, b)
+    V = plane.from_plane_coords(np.stack([aa, bb], -1).reshape(-1, 2))
+    i = np.arange(na * nb).reshape(nb, na)
+    q0, q1, q2, q3 = i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]
+    F = np.concatenate([np.stack([q0, q1, q2], -1).reshape(-1, 3),
+                        np.stack([q0, q2, q3], -1).reshape(-1, 3)])
+    return V, F
+
+
+def fill_holes(proxy: mvframe.Proxy, planes: list[Plane], results) -> mvframe.Proxy:
+    """Add, for every inpainted group, a plane mesh over its target extent (where the
+    cleaned proxy has its hole), a vertex every 10 pixels of its finest level."""
+    Vs, Fs = [proxy.vertices], [proxy.faces]
+    off = len(proxy.vertices)
+    for res in results:
+        spacing = 10 * res.levels[0].grid.pixel_size
+        V, F = plane_patch(planes[res.plane], res.target_extent, spacing)
+        Vs.append(V)
+        Fs.append(F + off)
+        off += len(V)
+    if len(Vs) == 1:
+        return proxy
+    n_new = off - len(proxy.vertices)
+
+    def pad(a, fill):
+        if a is None:
+            return None
+        return np.concatenate([a, np.full((n_new,) + a.shape[1:], fill, a.dtype)])
+
+    return mvframe.Proxy(np.concatenate(Vs), np.concatenate(Fs),
+                         vertex_colors=pad(proxy.vertex_colors, 0.5),
+                         albedo=pad(proxy.albedo, 0.5), confidence=pad(proxy.confidence, 0.5))

@@ -1,0 +1,113 @@
+"""What to remove, as a bool mask per view (thesis 3.2.1, 3.6.1): the scene's ``remove``
+layer, a 3D box or mesh in the proxy's frame turned into masks through the proxy with
+visibility, or a mask drawn in one view lifted to 3D and reprojected into all views."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import mvframe
+
+
+def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:
+    """Binary dilation by a disc of radius ``pixels``."""
+    if pixels <= 0 or not mask.any():
+        return mask
+    import cv2
+
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pixels + 1, 2 * pixels + 1))
+    return cv2.dilate(mask.astype(np.uint8), k) > 0
+
+
+def _proxy_points(scene: mvframe.Scene, view: mvframe.View, ctx: mvframe.RunContext):
+    """World points (H, W, 3) of the proxy seen by a view (nan where empty)."""
+    depth = ctx.buffers().get("depth", scene, view).data[..., 0]
+    return mvframe.geometry.depth_to_points(view.camera.K, view.camera.R, view.camera.t,
+                                            np.where(depth > 0, depth, np.nan))
+
+
+def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunContext,
+              view_ids: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Per-view masks of the proxy surface inside the axis-aligned box
+    (x0, y0, z0, x1, y1, z1): a pixel is selected when the proxy point it sees lies in the
+    box, which is visibility through the proxy (occluded parts are not selected)."""
+    lo = np.minimum(box[:3], box[3:])
+    hi = np.maximum(box[:3], box[3:])
+    out = {}
+    for v in scene.views:
+        if view_ids is not None and v.id not in view_ids:
+            continue
+        X = _proxy_points(scene, v, ctx)
+        with np.errstate(invalid="ignore"):
+            out[v.id] = np.all((X >= lo) & (X <= hi), axis=-1)
+    return out
+
+
+def mesh_masks(scene: mvframe.Scene, mesh_path: Path, ctx: mvframe.RunContext,
+               tolerance: float | None = None) -> dict[str, np.ndarray]:
+    """Per-view masks of the proxy surface within ``tolerance`` of a selection mesh
+    (a closed mesh: points inside it are selected too)."""
+    import trimesh
+
+    try:
+        m = trimesh.load(mesh_path, force="mesh", process=False)
+    except Exception as exc:  # noqa: BLE001
+        raise mvframe.InputError(f"--select-mesh {mesh_path}: cannot read ({exc})") from None
+    if len(m.faces) == 0:
+        raise mvframe.InputError(f"--select-mesh {mesh_path}: the mesh has no triangles")
+    tol = tolerance if tolerance is not None else 0.005 * scene.extent()
+    out = {}
+    for v in scene.views:
+        X = _proxy_points(scene, v, ctx)
+        ok = np.isfinite(X[..., 0])
+        sel = np.zeros(ok.shape, bool)
+        if ok.any():
+            pts = X[ok]
+            inside = m.contains(pts) if m.is_watertight else np.zeros(len(pts), bool)
+            near = np.zeros(len(pts), bool)
+            if not inside.all():
+                _, dist, _ = trimesh.proximity.closest_point(m, pts[~inside])
+                near[~inside] = dist < tol
+            sel[ok] = inside | near
+        out[v.id] = sel
+    return out
+
+
+def lifted_masks(scene: mvframe.Scene, view_id: str, mask: np.ndarray,
+                 ctx: mvframe.RunContext, tolerance: float | None = None
+                 ) -> dict[str, np.ndarray]:
+    """A mask drawn in one view, lifted to 3D through the proxy and reprojected: a pixel of
+    another view is selected when its proxy point lies within ``tolerance`` of a lifted
+    point (so occluded parts of the object are not selected)."""
+    from scipy.spatial import cKDTree
+
+    src = scene.view(view_id)
+    if mask.shape != (src.camera.height, src.camera.width):
+        raise mvframe.InputError(f"--mask: size {mask.shape[::-1]} differs from view "
+                                 f"{view_id!r} ({src.camera.width}x{src.camera.height})")
+    X = _proxy_points(scene, src, ctx)
+    pts = X[mask & np.isfinite(X[..., 0])]
+    if len(pts) == 0:
+        raise mvframe.InputError(f"--mask: the mask covers no proxy surface in view "
+                                 f"{view_id!r}")
+    tol = tolerance if tolerance is not None else 0.01 * scene.extent()
+    tree = cKDTree(pts)
+    out = {view_id: mask.copy()}
+    for v in scene.views:
+        if v.id == view_id:
+            continue
+        Y = _proxy_points(scene, v, ctx)
+        ok = np.isfinite(Y[..., 0])
+        sel = np.zeros(ok.shape, bool)
+        if ok.any():
+            d, _ = tree.query(Y[ok], distance_upper_bound=tol)
+            sel[ok] = np.isfinite(d)
+        out[v.id] = sel
+    return out
+
+
+def layer_masks(scene: mvframe.Scene, layer: str) -> dict[str, np.ndarray]:
+    """The existing mask layer of every view that has it."""
+    return {v.id: m for v in scene.views if (m := v.mask(layer)) is not None}

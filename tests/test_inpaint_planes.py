@@ -1,0 +1,63 @@
+"""Planes of inpaint_planes (thesis 3.3.1) on the example room, whose planes are known."""
+
+import numpy as np
+
+from mvframe import Scene
+from mvframe_inpaint_planes import planes as pl
+
+
+def test_known_planes_recovered(room):
+    s = Scene.load(room)
+    planes = pl.estimate_planes(s, samples=30000, max_planes=8, seed=1)
+    # the room: floor z=0, ceiling z=3, walls x=+-4, y=+-3 (pillars are small)
+    truth = {"floor": ([0, 0, 1], 0.0), "ceiling": ([0, 0, -1], -3.0),
+             "x+": ([-1, 0, 0], -4.0), "x-": ([1, 0, 0], -4.0),
+             "y+": ([0, -1, 0], -3.0), "y-": ([0, 1, 0], -3.0)}
+    for name, (n, d) in truth.items():
+        n = np.array(n, float)
+        match = [p for p in planes if p.normal @ n > 0.999 and abs(p.d - d) < 0.02]
+        found = [(p.normal.round(3), round(p.d, 3)) for p in planes]
+        assert match, f"{name} not recovered: {found}"
+    ground = [p for p in planes if p.is_ground]
+    assert len(ground) == 1 and ground[0].normal @ [0, 0, 1] > 0.999
+    for p in planes:  # orthonormal right-handed bases, eq. 3.2
+        np.testing.assert_allclose([p.u @ p.u, p.v @ p.v, p.u @ p.v, p.u @ p.normal], [1, 1, 0, 0],
+                                   atol=1e-9)
+        np.testing.assert_allclose(np.cross(p.u, p.v), p.normal, atol=1e-9)
+        # man-made structure: u follows the main direction, here a room axis
+        assert max(abs(p.u[0]), abs(p.u[1]), abs(p.u[2])) > 0.999
+
+
+def test_clustering_merges_nearby_parallel_planes():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (3000, 3))
+    pts[:1000, 2] = 0.0
+    pts[1000:2000, 2] = 0.05  # 5 cm above: same plane for alpha = 30 cm
+    pts[2000:, 2] = 1.0  # 1 m above: a different plane
+    raw = [(np.array([0, 0, 1.0]), z, np.arange(i * 1000, (i + 1) * 1000))
+           for i, z in enumerate((0.0, 0.05, 1.0))]
+    merged = pl.cluster_planes(raw, pts, alpha=0.3)
+    assert sorted(len(m[2]) for m in merged) == [1000, 2000]
+    assert pl.plane_distance(np.array([0, 0, 1.0]), 0, np.array([0, 0, 1.0]), 0.5, 0.3) == np.inf
+
+
+def test_ransac_finds_planes_in_noise():
+    rng = np.random.default_rng(3)
+    a = np.column_stack([rng.uniform(-1, 1, (2000, 2)), rng.normal(0, 0.002, 2000)])
+    b = np.column_stack([rng.normal(0.5, 0.002, 1500), rng.uniform(-1, 1, (1500, 2))])
+    noise = rng.uniform(-1, 1, (500, 3))
+    found = pl.ransac_planes(np.concatenate([a, b, noise]), 0.01, 200, rng=rng)
+    normals = [abs(n) for n, _, _ in found[:2]]
+    assert any(n[2] > 0.999 for n in normals) and any(n[0] > 0.999 for n in normals)
+
+
+def test_image_basis_eq_3_3(room):
+    s = Scene.load(room)
+    cam = s.views[0].camera
+    p = pl.Plane(normal=np.array([0, 0, 1.0]), d=0.0, points=np.zeros((3, 3)),
+                 u=np.array([1.0, 0, 0]), v=np.array([0, 1.0, 0]), origin=np.zeros(3))
+    uv = np.array([[80.5, 110.5]])
+    ui, vi = pl.image_basis(p, cam, uv)
+    o, d = cam.rays(uv)
+    X = o + d * p.intersect_rays(o, d)[..., None]
+    np.testing.assert_allclose(uv + ui, cam.project(X + [1, 0, 0])[0], atol=1e-9)
