@@ -1,3 +1,9 @@
-"""Synthetic ground-truth scenes rendered with Mitsuba 3."""
+"""Synthetic ground-truth scenes rendered with Mitsuba 3 (``mvframe synth NAME``)."""
 
-SYNTHESIZERS: list[type] = []
+from __future__ import annotations
+
+from .outdoor import OutdoorParams, OutdoorSynthesizer
+
+SYNTHESIZERS: list[type] = [OutdoorSynthesizer]
+
+__all__ = ["SYNTHESIZERS", "OutdoorParams", "OutdoorSynthesizer"]
