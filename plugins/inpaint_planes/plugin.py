@@ -7,9 +7,13 @@ from mvframe import hookimpl
 
 @hookimpl
 def mvframe_editors():
-    return []
+    from .editor import Inpaint
+
+    return [Inpaint]
 
 
 @hookimpl
 def mvframe_benchmarks():
-    return []
+    from .bench import InpaintBenchmark
+
+    return [InpaintBenchmark]

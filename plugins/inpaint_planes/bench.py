@@ -1,0 +1,240 @@
+"""``mvframe bench inpaint``: object removal on a synthetic outdoor scene against its
+object-free truth, for our planes method and the baselines ``telea`` (OpenCV, per view),
+``patchmatch_per_view`` (the same PatchMatch in image space, no planes) and
+``reprojection_only`` (fill from other views through the cleaned proxy, the rest Telea)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+import mvframe
+
+from . import patchmatch
+from .editor import Inpaint, InpaintParams
+from .proxyfill import clean_proxy
+from .selection import dilate, layer_masks
+
+
+class InpaintBenchParams(mvframe.Params):
+    layer: str = Field("removable", description="mask layer of the objects to remove")
+    dilate: int = Field(3, ge=0, description="mask dilation in pixels (all methods)")
+    proxy: Literal["scene", "true"] = Field(
+        "scene", description="geometry the methods use: the scene's (reconstructed) proxy, "
+        "or the true mesh (for diagnosis only)")
+    views: int = Field(0, ge=0, description="evaluate only the first N views (0: all)")
+    methods: str = Field("planes,telea,patchmatch_per_view,reprojection_only",
+                         description="methods to run, comma-separated")
+
+
+def _true_background(gt: Path) -> mvframe.Proxy:
+    """The true mesh without the removable objects' faces (gt/ layout of docs/synthetic.md)."""
+    mesh = mvframe.Proxy.load(gt / "mesh.ply")
+    inst = json.loads((gt / "instances.json").read_text())
+    removable = {i["id"] for i in inst if i.get("removable")}
+    with np.load(gt / "mesh_instances.npz") as z:
+        fi = z["face_instance"]
+    keep = ~np.isin(fi, list(removable))
+    return mvframe.Proxy(mesh.vertices, mesh.faces[keep])
+
+
+def _telea(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    u8 = mvframe.imageio.to_uint8(image)
+    out = cv2.inpaint(u8, mask.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+    return mvframe.imageio.srgb_to_linear(out.astype(np.float32) / 255.0)
+
+
+def _patchmatch(image: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
+    s = mvframe.imageio.linear_to_srgb(image)
+    out = patchmatch.inpaint(s, mask, seed=seed)
+    return mvframe.imageio.srgb_to_linear(np.clip(out, 0, 1))
+
+
+def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.ndarray]:
+    """Target pixels filled from the nearest other view that sees their cleaned-proxy point
+    outside its own target; what no view sees is filled by Telea."""
+    out = {}
+    cams = {v.id: v.camera for v in scene.views}
+    centres = {k: c.center for k, c in cams.items()}
+    depth = {v.id: np.where(np.isfinite(d := proxy.render_depth(v.camera)), d, 0)
+             for v in scene.views}
+    for v in scene.views:
+        m = masks.get(v.id)
+        img = v.image()
+        if m is None or not m.any():
+            out[v.id] = img
+            continue
+        rows, cols = np.nonzero(m)
+        d = depth[v.id][rows, cols]
+        has = d > 0
+        X = v.camera.unproject(np.stack([cols + 0.5, rows + 0.5], -1)[has], d[has])
+        fill = img.copy()
+        done = np.zeros(len(rows), bool)
+        idx_has = np.flatnonzero(has)
+        order = sorted((k for k in cams if k != v.id),
+                       key=lambda k: np.linalg.norm(centres[k] - centres[v.id]))
+        todo = np.ones(len(idx_has), bool)
+        for k in order:
+            if not todo.any():
+                break
+            cam = cams[k]
+            uv, z = cam.project(X[todo])
+            inside = (z > 0) & cam.in_image(uv)
+            sub = np.flatnonzero(todo)[inside]
+            if not len(sub):
+                continue
+            uv = uv[inside]
+            z = z[inside]
+            c = uv[:, 0].astype(int)
+            r = uv[:, 1].astype(int)
+            mk = masks.get(k)
+            ok = np.abs(depth[k][r, c] - z) < 0.02 * z
+            if mk is not None:
+                ok &= ~mk[r, c]
+            if not ok.any():
+                continue
+            src = scene.view(k).image()
+            vals = mvframe.geometry.bilinear_sample(src, uv[ok])
+            tgt = idx_has[sub[ok]]
+            fill[rows[tgt], cols[tgt]] = vals
+            done[tgt] = True
+            todo[sub[ok]] = False
+        rest = np.zeros_like(m)
+        rest[rows[~done], cols[~done]] = True
+        if rest.any():
+            fill = np.where(rest[..., None], _telea(fill, rest), fill)
+        out[v.id] = fill
+    return out
+
+
+def consistency(images: dict[str, np.ndarray], masks: dict[str, np.ndarray], scene,
+                truth: mvframe.Proxy, neighbours: int = 3) -> float:
+    """Mean absolute colour difference (tone-mapped, [0, 1]) between inpainted pixels of a
+    view and the inpainted pixels they reproject onto in its nearest views, through the
+    true object-free geometry (only pixels visible in both)."""
+    cams = {v.id: v.camera for v in scene.views if v.id in images}
+    depth = {k: truth.render_depth(c) for k, c in cams.items()}
+    diffs = []
+    for vid, cam in cams.items():
+        m = masks.get(vid)
+        if m is None or not m.any():
+            continue
+        rows, cols = np.nonzero(m)
+        d = depth[vid][rows, cols]
+        ok = np.isfinite(d)
+        X = cam.unproject(np.stack([cols + 0.5, rows + 0.5], -1)[ok], d[ok])
+        ci = mvframe.imageio.tonemap(images[vid])[rows[ok], cols[ok]]
+        near = sorted((k for k in cams if k != vid),
+                      key=lambda k: np.linalg.norm(cams[k].center - cam.center))[:neighbours]
+        for k in near:
+            uv, z = cams[k].project(X)
+            inside = (z > 0) & cams[k].in_image(uv)
+            c = np.clip(uv[:, 0].astype(int), 0, cams[k].width - 1)
+            r = np.clip(uv[:, 1].astype(int), 0, cams[k].height - 1)
+            vis = inside & (np.abs(depth[k][r, c] - z) < 0.01 * np.abs(z))
+            mk = masks.get(k)
+            if mk is not None:
+                vis &= mk[r, c]
+            if vis.any():
+                cj = mvframe.imageio.tonemap(images[k])[r[vis], c[vis]]
+                diffs.append(np.abs(ci[vis] - cj).mean(axis=1))
+    return float(np.concatenate(diffs).mean()) if diffs else float("nan")
+
+
+def depth_error(proxy: mvframe.Proxy, truth: mvframe.Proxy, scene, masks,
+                metres_per_unit: float) -> float:
+    """Median |proxy depth - true object-free depth| inside the removed regions, metres."""
+    errs = []
+    for v in scene.views:
+        m = masks.get(v.id)
+        if m is None or not m.any():
+            continue
+        a = proxy.render_depth(v.camera)[m]
+        b = truth.render_depth(v.camera)[m]
+        ok = np.isfinite(a) & np.isfinite(b)
+        errs.append(np.abs(a[ok] - b[ok]))
+    return float(np.median(np.concatenate(errs)) * metres_per_unit) if errs else float("nan")
+
+
+class InpaintBenchmark(mvframe.Benchmark):
+    """Object removal against the object-free truth of a synthetic scene (run it on the
+    output of `mvframe reconstruct` so the methods see a real MVS proxy)."""
+
+    name = "inpaint"
+    summary = "object removal vs truth: planes, telea, patchmatch_per_view, reprojection_only"
+    Params = InpaintBenchParams
+
+    def run(self, scene_path: Path, params: InpaintBenchParams,
+            ctx: mvframe.RunContext) -> dict[str, Any]:
+        scene = mvframe.Scene.load(scene_path)
+        gt = scene.files.get("gt")
+        if gt is None or not (gt / "composite_noobj").is_dir():
+            raise mvframe.InputError(f"--scene {scene_path}: no object-free truth "
+                                     "(gt/composite_noobj/): make it with `mvframe synth "
+                                     "outdoor` (sun_00 must be an eval sun)")
+        truth = _true_background(gt)
+        if params.proxy == "true" or not scene.has_proxy:
+            if params.proxy == "scene":
+                raise mvframe.RequirementError(
+                    f"--scene {scene_path} has no proxy: run `mvframe reconstruct` on it first "
+                    "(or pass --proxy true to use the true mesh, for diagnosis)")
+            work = ctx.derive(scene, "bench-inpaint")
+            work.set_proxy(mvframe.Proxy.load(gt / "mesh.ply"))
+            scene = work
+        masks = {k: dilate(m, params.dilate) for k, m in layer_masks(scene, params.layer).items()}
+        if not masks:
+            raise mvframe.InputError(f"--scene {scene_path}: no {params.layer!r} mask layer")
+        ids = [v.id for v in scene.views if v.id in masks]
+        if params.views:
+            ids = ids[: params.views]
+        truth_img = {k: mvframe.imageio.read_image(gt / "composite_noobj" / f"{k}.exr",
+                                                   "linear_exr") for k in ids}
+        metres = scene.metric_scale or 1.0
+        n = len(scene)
+        methods = [m.strip() for m in params.methods.split(",") if m.strip()]
+        results: dict[str, dict[str, float]] = {}
+        for method in methods:
+            depth_err = None
+            if method == "planes":
+                ip = InpaintParams(layer=params.layer, dilate=params.dilate)
+
+                def run_planes(ip=ip):
+                    return Inpaint().apply(scene, ip, ctx)
+
+                out, secs, peak = mvframe.measure(run_planes)
+                images = {k: out.view(k).image() for k in ids}
+                depth_err = depth_error(out.proxy, truth, scene, masks, metres)
+            elif method == "telea":
+                images, secs, peak = mvframe.measure(
+                    lambda: {k: _telea(scene.view(k).image(), masks[k]) for k in ids})
+            elif method == "patchmatch_per_view":
+                images, secs, peak = mvframe.measure(
+                    lambda: {k: _patchmatch(scene.view(k).image(), masks[k], ctx.seed)
+                             for k in ids})
+            elif method == "reprojection_only":
+                def run_reproj():
+                    cleaned = clean_proxy(scene, masks, ctx)
+                    return _reprojection_only(scene, masks, cleaned, ctx), cleaned
+
+                (images, cleaned), secs, peak = mvframe.measure(run_reproj)
+                depth_err = depth_error(cleaned, truth, scene, masks, metres)
+            else:
+                raise mvframe.InputError(f"--methods: unknown method {method!r}")
+            rows = [mvframe.metrics.image_metrics(images[k], truth_img[k], masks[k])
+                    for k in ids]
+            r = {key: float(np.nanmean([row[key] for row in rows]))
+                 for key in ("psnr", "ssim", "l1")}
+            r["consistency"] = consistency(images, masks, scene, truth)
+            if depth_err is not None:
+                r["depth_error_m"] = depth_err
+            per = n if method in ("planes", "reprojection_only") else len(ids)
+            r["seconds_per_view"] = secs / max(1, per)
+            r["peak_memory_mb"] = peak
+            results[method] = r
+        return {"scene": str(scene_path), "ours": "planes", "results": results}

@@ -1,0 +1,222 @@
+"""The ``inpaint`` editor: remove what is selected from every view consistently, by
+inpainting in shared rectified planes (thesis chapter 3), cluster by cluster (3.5)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field, model_validator
+
+import mvframe
+
+from . import clusters, poisson, resampling, selection
+from .assignment import assign_view, intersection_lines
+from .extents import ViewData, find_regions, group_regions, set_extents
+from .planes import Plane, estimate_planes
+from .proxyfill import clean_proxy, fill_holes
+from .rectified import GroupResult, Settings, inpaint_group
+from .rectify import footprint
+
+
+class InpaintParams(mvframe.Params):
+    select_box: tuple[float, float, float, float, float, float] | None = Field(
+        None, description="remove the proxy surface inside this box X0,Y0,Z0,X1,Y1,Z1 "
+        "(proxy frame)")
+    select_mesh: str | None = Field(None, description="remove the proxy surface inside or "
+                                    "near this mesh file")
+    mask_view: str | None = Field(None, description="view the --mask was drawn in")
+    mask: str | None = Field(None, description="mask image drawn in --mask-view (non-zero = "
+                             "remove), lifted to 3D and reprojected into every view")
+    layer: str = Field("remove", description="mask layer to remove when no selection is "
+                       "given (and where the selection is recorded)")
+    dilate: int = Field(3, ge=0, le=64, description="grow the masks by this many pixels")
+    cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
+    max_planes: int = Field(12, ge=1, le=40, description="planes kept after clustering")
+    levels: int = Field(3, ge=1, le=6, description="cascaded resolution levels (3.4.1.2)")
+    max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
+                          "image in pixels")
+    patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
+    gamma: float = Field(10.0, ge=0, description="weight of the proxy distance in eq. 3.8")
+    seed: int = Field(0, description="random seed")
+
+    @model_validator(mode="after")
+    def _one_selection(self) -> InpaintParams:
+        given = [self.select_box is not None, self.select_mesh is not None,
+                 self.mask is not None or self.mask_view is not None]
+        if sum(given) > 1:
+            raise ValueError("give at most one of --select-box, --select-mesh, --mask")
+        if (self.mask is None) != (self.mask_view is None):
+            raise ValueError("--mask and --mask-view go together")
+        if self.patch_size % 2 == 0:
+            raise ValueError("--patch-size must be odd")
+        return self
+
+
+class Inpaint(mvframe.Editor):
+    """Remove objects from every view consistently by inpainting in rectified planes
+    (thesis chapter 3). Writes the inpainted images, the inpainted proxy and the mask
+    layers ``inpainted``, ``inpainted_reprojected`` and ``inpainted_synthesised``."""
+
+    name = "inpaint"
+    summary = "multi-view object removal in rectified planes (thesis ch. 3)"
+    requires = ("proxy",)
+    Params = InpaintParams
+
+    def check(self, scene: mvframe.Scene, params: InpaintParams) -> None:
+        if params.mask_view is not None:
+            scene.view(params.mask_view)
+            if not Path(params.mask).is_file():
+                raise mvframe.InputError(f"--mask {params.mask}: file not found")
+        if params.select_mesh is not None and not Path(params.select_mesh).is_file():
+            raise mvframe.InputError(f"--select-mesh {params.select_mesh}: file not found")
+        no_selection = params.select_box is None and params.select_mesh is None and \
+            params.mask is None
+        if no_selection and not any(params.layer in v.mask_paths for v in scene.views):
+            raise mvframe.InputError(
+                f"inpaint: nothing selected: the scene has no {params.layer!r} mask layer; "
+                "give --select-box, --select-mesh or --mask-view/--mask")
+
+    def apply(self, scene: mvframe.Scene, params: InpaintParams,
+              ctx: mvframe.RunContext) -> mvframe.Scene:
+        t0 = time.perf_counter()
+        masks = self._masks(scene, params, ctx)
+        if not any(m.any() for m in masks.values()):
+            raise mvframe.InputError("inpaint: the selection covers no pixel in any view")
+        full = [vid for vid, m in masks.items() if m.all()]
+        if full and len(full) == len(scene):
+            raise mvframe.InputError("inpaint: the selection covers every pixel of every "
+                                     "view: nothing is left to fill it from")
+        out = ctx.derive(scene, self.name)
+        planes = estimate_planes(scene, max_planes=params.max_planes, seed=params.seed)
+        if not planes:
+            raise mvframe.InputError("inpaint: no plane found in the proxy (the method needs "
+                                     "man-made planar structure)")
+        settings = self._settings(scene, params)
+        near = settings.alpha
+        lines = intersection_lines(planes, near=near)
+        cams = [v.camera for v in scene.views]
+        order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
+        done: list[GroupResult] = []
+        stats = self._stats = {"planes": len(planes), "lines": len(lines),
+                               "clusters": len(order), "groups": 0}
+        for members in order:
+            vids = [scene.views[i].id for i in members]
+            views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines, ctx)
+                     for vid in vids}
+            regions = [r for vid in vids for r in find_regions(vid, views, planes)]
+            cell = 4 * max(1e-6, min((np.nanmin(r.footprint) for r in regions),
+                                     default=1e-3))
+            groups = group_regions(regions, cell)
+            set_extents(groups, planes)
+            results = [inpaint_group(g, planes, scene, views, settings) for g in groups]
+            stats["groups"] += len(groups)
+            for vid in vids:
+                self._write_back(scene, out, vid, views[vid], planes, results + done)
+            done += results
+        proxy = clean_proxy(scene, masks, ctx)
+        proxy = fill_holes(proxy, planes, done)
+        out.set_proxy(proxy)
+        stats["seconds"] = round(time.perf_counter() - t0, 2)
+        out.metadata.setdefault("inpaint", {}).update(stats)
+        return out
+
+    # -- stages --------------------------------------------------------------------------
+    def _masks(self, scene, params: InpaintParams, ctx) -> dict[str, np.ndarray]:
+        if params.select_box is not None:
+            m = selection.box_masks(scene, params.select_box, ctx)
+        elif params.select_mesh is not None:
+            m = selection.mesh_masks(scene, Path(params.select_mesh), ctx)
+        elif params.mask is not None:
+            drawn = mvframe.imageio.read_mask(params.mask, what="--mask")
+            m = selection.lifted_masks(scene, params.mask_view, drawn, ctx)
+        else:
+            m = selection.layer_masks(scene, params.layer)
+        return {vid: selection.dilate(mask, params.dilate) for vid, mask in m.items()}
+
+    def _settings(self, scene, params: InpaintParams) -> Settings:
+        metric = scene.metric_scale
+        ext = scene.extent()
+        return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
+                        patch_size=params.patch_size, seed=params.seed,
+                        metres_per_unit=metric if metric else 30.0 / ext,
+                        alpha=0.3 / metric if metric else 0.01 * ext)
+
+    def _view_data(self, scene, vid, mask, planes, lines, ctx) -> ViewData:
+        v = scene.view(vid)
+        depth = ctx.buffers().get("depth", scene, v).data[..., 0]
+        target = mask if mask is not None else np.zeros(depth.shape, bool)
+        metric = scene.metric_scale
+        tol = 0.05 / metric if metric else 0.003 * scene.extent()
+        plane = assign_view(planes, lines, v.camera, depth, target, tol).plane
+        return ViewData(v.camera, depth, target, plane)
+
+    def _write_back(self, scene, out, vid, vd: ViewData, planes: list[Plane],
+                    results: list[GroupResult]) -> None:
+        """Sample the rectified results into the view's target pixels (3.4.4), Poisson
+        blend them with their surroundings, and record which were synthesised."""
+        if not vd.target.any():
+            return
+        cam = vd.camera
+        image = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
+        filled = np.zeros(vd.target.shape, bool)
+        synth = np.zeros(vd.target.shape, bool)
+        new = image.copy()
+        rows, cols = np.nonzero(vd.target)
+        uv = np.stack([cols + 0.5, rows + 0.5], -1)
+        for res in results:
+            on = (vd.plane[rows, cols] == res.plane) & ~filled[rows, cols]
+            if not on.any():
+                continue
+            plane = planes[res.plane]
+            fp = footprint(cam, plane, uv[on])
+            finest = res.levels[0].grid.pixel_size
+            lev = np.clip(np.floor(np.log2(np.maximum(np.nan_to_num(fp, nan=1e9) / finest,
+                                                      1))), 0, len(res.levels) - 1)
+            idx_on = np.flatnonzero(on)
+            for li, level in enumerate(res.levels):
+                sel = idx_on[lev == li] if li < len(res.levels) - 1 else idx_on[lev >= li]
+                if not len(sel):
+                    continue
+                H = level.grid.homography_from(cam)
+                coords, jac = resampling.homography_points(H, uv[sel])
+                g = level.grid
+                inside = ((coords[:, 0] >= 0) & (coords[:, 0] < g.width) & (coords[:, 1] >= 0)
+                          & (coords[:, 1] < g.height))
+                known = np.zeros(len(sel), bool)
+                ci = np.clip(coords[:, 0].astype(int), 0, g.width - 1)
+                cr = np.clip(coords[:, 1].astype(int), 0, g.height - 1)
+                known = inside & (level.sampled[cr, ci] | level.synthesised[cr, ci])
+                if not known.any():
+                    continue
+                have = level.sampled | level.synthesised
+                vals, _ = resampling.ewa_sample(level.image, coords[known, None],
+                                                jac[known, None], mask=have)
+                vals = vals[:, 0]
+                retry = ~np.isfinite(vals).all(-1)
+                if retry.any():  # at the edge of the known area: renormalise what is there
+                    again, _ = resampling.ewa_sample(
+                        level.image, coords[known][retry, None], jac[known][retry, None],
+                        mask=have, min_coverage=0.2)
+                    vals[retry] = again[:, 0]
+                okv = np.isfinite(vals).all(-1)
+                s = sel[known][okv]
+                new[rows[s], cols[s]] = vals[okv]
+                filled[rows[s], cols[s]] = True
+                synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]
+        if filled.any():
+            new = poisson.blend_into(image, new, filled)
+        rest = vd.target & ~filled
+        if rest.any():
+            # pixels no rectified image covers (slivers at plane boundaries): membrane fill
+            # from their surroundings, recorded as synthesised
+            new = poisson.poisson_blend(new, rest, np.zeros_like(new))
+            filled |= rest
+            synth |= rest
+            self._stats["membrane_pixels"] = self._stats.get("membrane_pixels", 0) + int(
+                rest.sum())
+        out.set_image(vid, mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)))
+        out.set_mask(vid, "inpainted", filled)
+        out.set_mask(vid, "inpainted_synthesised", synth & filled)
+        out.set_mask(vid, "inpainted_reprojected", filled & ~synth)

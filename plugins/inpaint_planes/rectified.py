@@ -1,0 +1,214 @@
+"""One group's rectified inpainting (thesis 3.4.1.2-3.4.3): the cascade of resolution
+levels, each resampled from the input images (EWA, source labelling, Poisson at seams)
+and completed by PatchMatch, coarse to fine; then sampling back into the input views."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import mvframe
+
+from . import labelling, patchmatch, poisson, resampling
+from .extents import Group, ViewData, cascade_levels
+from .planes import Plane
+from .rectify import RectifiedGrid
+
+
+@dataclass
+class Level:
+    """One cascade level: its grid, the completed image (h, w, 3) in sRGB encoding,
+    ``sampled`` (h, w) pixels taken from input images, ``synthesised`` pixels made by
+    PatchMatch, and ``inverse_area`` (h, w) of the chosen sources."""
+
+    grid: RectifiedGrid
+    image: np.ndarray
+    sampled: np.ndarray
+    synthesised: np.ndarray
+    inverse_area: np.ndarray
+
+
+@dataclass
+class GroupResult:
+    plane: int
+    levels: list[Level]  # finest first
+    target_extent: np.ndarray  # E_t (a0, b0, a1, b1)
+
+    def level_for(self, footprint_level: int) -> Level:
+        return self.levels[min(footprint_level, len(self.levels) - 1)]
+
+
+@dataclass
+class Settings:
+    levels: int = 3
+    max_size: int = 768
+    gamma: float = 10.0
+    patch_size: int = 7
+    seed: int = 0
+    metres_per_unit: float = 1.0  # D_M of eq. 3.8 is in metres
+    alpha: float = 0.3  # off-plane threshold (scene units)
+
+
+def _box_union(a, b):
+    return np.concatenate([np.minimum(a[:2], b[:2]), np.maximum(a[2:], b[2:])])
+
+
+def level_boxes(group: Group, finest: float, levels: int):
+    """Target-extent boxes (a0, b0, a1, b1) of every level (finest first): level l covers
+    the target pixels whose required level is at most l (region expansion of 3.4.1.2)."""
+    ab = np.concatenate([r.ab for r in group.regions])
+    fp = np.concatenate([r.footprint for r in group.regions])
+    lev = cascade_levels(fp, finest, levels)
+    boxes = []
+    for level in range(levels):
+        sel = lev <= level
+        if not sel.any():
+            boxes.append(None)
+            continue
+        boxes.append(np.concatenate([ab[sel].min(0), ab[sel].max(0)]))
+    last = boxes[-1] if boxes[-1] is not None else group.target_extent
+    boxes[-1] = _box_union(last, group.target_extent)
+    return boxes, lev
+
+
+def _with_margin(box, group: Group):
+    """A level's grid box: its target box plus the group's source margins (clipped to E_g)."""
+    ge = group.global_extent
+    size = box[2:] - box[:2]
+    lo = np.maximum(box[:2] - 0.5 * size, ge[:2])
+    hi = np.minimum(box[2:] + 0.5 * size, ge[2:])
+    return lo, hi
+
+
+def sample_sources(grid: RectifiedGrid, scene: mvframe.Scene, views: dict[str, ViewData],
+                   settings: Settings):
+    """Candidate source colours (L, h, w, 3) (sRGB encoding), costs D_p (L, h, w) of eq.
+    3.8 (inf where a view cannot provide the pixel) and inverse areas (L, h, w)."""
+    h, w = grid.height, grid.width
+    colours, costs, areas = [], [], []
+    X = grid.world(grid.pixel_centres())
+    for vid, vd in views.items():
+        cam = vd.camera
+        uv, z = cam.project(X)
+        inside = (z > 0) & cam.in_image(uv)
+        if inside.mean() < 1e-4:
+            continue
+        H = grid.homography_to(cam)
+        coords, jac = resampling.homography_coords(H, (h, w))
+        img = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
+        values, inv_area = resampling.ewa_sample(img, coords, jac, mask=~vd.target)
+        col = np.clip(uv[..., 0].astype(int), 0, cam.width - 1)
+        row = np.clip(uv[..., 1].astype(int), 0, cam.height - 1)
+        d = vd.depth[row, col]
+        # D_M: distance between the plane point and the proxy point seen through it
+        dm = np.abs(z - d) / np.maximum(z, 1e-9) * np.linalg.norm(X - cam.center, axis=-1)
+        ok = inside & (d > 0) & ~vd.target[row, col] & np.isfinite(values).all(-1)
+        ok &= dm < settings.alpha  # the pixel shows something off the plane
+        cost = np.where(ok, inv_area + settings.gamma * dm * settings.metres_per_unit, np.inf)
+        colours.append(np.where(ok[..., None], np.nan_to_num(values), 0).astype(np.float32))
+        costs.append(cost.astype(np.float32))
+        areas.append(np.where(ok, inv_area, np.inf).astype(np.float32))
+    if not colours:
+        return (np.zeros((0, h, w, 3), np.float32), np.zeros((0, h, w), np.float32),
+                np.zeros((0, h, w), np.float32))
+    return np.stack(colours), np.stack(costs), np.stack(areas)
+
+
+def target_resolution(grid: RectifiedGrid, views: dict[str, ViewData]) -> np.ndarray:
+    """A_t(I_min(t)) of eq. 3.15-3.16 for every grid pixel: the smallest inverse area over
+    the views in which the pixel lands in a target (where it will be reprojected)."""
+    h, w = grid.height, grid.width
+    X = grid.world(grid.pixel_centres())
+    best = np.full((h, w), np.inf, np.float32)
+    for vd in views.values():
+        cam = vd.camera
+        uv, z = cam.project(X)
+        inside = (z > 0) & cam.in_image(uv)
+        if not inside.any():
+            continue
+        col = np.clip(uv[..., 0].astype(int), 0, cam.width - 1)
+        row = np.clip(uv[..., 1].astype(int), 0, cam.height - 1)
+        tgt = inside & vd.target[row, col]
+        if not tgt.any():
+            continue
+        _, jac = resampling.homography_coords(grid.homography_to(cam), (h, w))
+        inv_area = 1.0 / np.maximum(np.abs(np.linalg.det(jac)), 1e-12)
+        best = np.where(tgt, np.minimum(best, inv_area), best)
+    return best
+
+
+def inpaint_group(group: Group, planes: list[Plane], scene: mvframe.Scene,
+                  views: dict[str, ViewData], settings: Settings) -> GroupResult:
+    """Inpaint one group's rectified image, cascade level by level, coarse to fine."""
+    plane = planes[group.plane]
+    ge = group.global_extent
+    size = float(max(ge[2] - ge[0], ge[3] - ge[1]))
+    finest = max(group.finest, size / settings.max_size)
+    boxes, _ = level_boxes(group, finest, settings.levels)
+    te = group.target_extent
+    results: list[Level | None] = [None] * settings.levels
+    previous: Level | None = None
+    for level in reversed(range(settings.levels)):
+        box = boxes[level]
+        if box is None:
+            continue
+        lo, hi = _with_margin(box, group)
+        grid = RectifiedGrid.covering(plane, lo, hi, finest * 2**level)
+        colours, costs, areas = sample_sources(grid, scene, views, settings)
+        h, w = grid.height, grid.width
+        if len(costs):
+            labels = labelling.label_sources(costs, colours)
+            lab = np.clip(labels, 0, None)
+            rows, cols = np.indices((h, w))
+            image = colours[lab, rows, cols]
+            sampled = labels >= 0
+            inv_area = np.where(sampled, areas[lab, rows, cols], np.inf)
+            image = poisson.blend_seams(image, labels, sources=colours, band=16)
+        else:
+            image = np.zeros((h, w, 3), np.float32)
+            sampled = np.zeros((h, w), bool)
+            inv_area = np.full((h, w), np.inf, np.float32)
+        # hole: pixels of the target extent that no view provides (the inpainting extent)
+        ab = grid.plane.to_plane_coords(grid.world(grid.pixel_centres()))
+        in_target = np.all((ab >= te[:2]) & (ab <= te[2:]), axis=-1)
+        hole = in_target & ~sampled
+        init = None
+        if previous is not None:
+            init = resample_level(previous, grid)
+        patch = _fitting_patch(sampled, settings.patch_size)
+        if hole.any() and patch:
+            image = patchmatch.inpaint(
+                image, hole, source=sampled, init=init,
+                source_resolution=np.where(np.isfinite(inv_area), inv_area, 0).astype(
+                    np.float32),
+                target_resolution=np.nan_to_num(target_resolution(grid, views),
+                                                posinf=0).astype(np.float32),
+                patch_size=patch, seed=settings.seed)
+        elif hole.any() and init is not None:
+            image = np.where(hole[..., None], init, image)
+        previous = results[level] = Level(grid, image.astype(np.float32), sampled, hole,
+                                          inv_area.astype(np.float32))
+    return GroupResult(group.plane, [r for r in results if r is not None], te)
+
+
+def _fitting_patch(source: np.ndarray, patch: int) -> int:
+    """The largest odd patch size <= ``patch`` (at least 3) with a patch fully inside the
+    source, 0 when none fits (a level too coarse for its sources is then left to the next,
+    finer level)."""
+    import cv2
+
+    for k in range(patch, 2, -2):
+        inner = cv2.erode(source.astype(np.uint8), np.ones((k, k), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        if inner.any():
+            return k
+    return 0
+
+
+def resample_level(level: Level, grid: RectifiedGrid) -> np.ndarray:
+    """``level``'s image on another grid of the same plane (bilinear; for cascade
+    initialisation)."""
+    X = grid.world(grid.pixel_centres())
+    xy = level.grid.grid_coords(X)
+    return mvframe.geometry.bilinear_sample(level.image, xy)

@@ -1,0 +1,109 @@
+"""The inpaint editor end to end on a tiny generated scene (a room with a red box)."""
+
+import numpy as np
+import pytest
+from inpaint_fixture import BOX, make_box_room
+
+from conftest import run_cli, tree_hash
+from mvframe import RunContext, Scene, imageio, metrics
+
+
+@pytest.fixture(scope="module")
+def box_room(tmp_path_factory):
+    d = tmp_path_factory.mktemp("boxroom")
+    scene, truth, masks = make_box_room(d / "scene", views=6, width=128, height=96)
+    return d / "scene", truth, masks
+
+
+def box_arg(margin=0.05):
+    lo = np.array(BOX[0]) - margin
+    hi = np.array(BOX[1]) + margin
+    return ",".join(f"{x:.3f}" for x in (*lo, *hi))
+
+
+def test_inpaint_removes_the_box(box_room, tmp_path):
+    path, truth, masks = box_room
+    before = tree_hash(path)
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--select-box", box_arg(), "--dilate", "2",
+                "--out", out)
+    assert p.returncode == 0, p.stderr
+    assert tree_hash(path) == before
+    src, res = Scene.load(path), Scene.load(out)
+    assert [h.editor for h in res.history] == ["inpaint"]
+    gains = []
+    for v in src.views:
+        m = masks[v.id]
+        if m.sum() < 50:
+            continue
+        e0 = metrics.l1(v.image(), truth[v.id], m)
+        e1 = metrics.l1(res.view(v.id).image(), truth[v.id], m)
+        gains.append(e0 / e1)
+        img = imageio.tonemap(res.view(v.id).image())[m]
+        assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97  # the red box is gone
+        filled = res.view(v.id).mask("inpainted")
+        assert filled[m].mean() > 0.97
+        syn = res.view(v.id).mask("inpainted_synthesised")
+        rep = res.view(v.id).mask("inpainted_reprojected")
+        assert not (syn & rep).any() and np.array_equal(syn | rep, filled)
+        # outside the selection the image is untouched (up to 16-bit rounding)
+        far = ~filled
+        np.testing.assert_allclose(res.view(v.id).image()[far], v.image()[far], atol=2e-3)
+    assert gains and min(gains) > 2.0  # measured 3-4x lower L1 in the removed region
+    # the inpainted proxy no longer contains the box: its depth there is the wall's
+    ctx = RunContext(cache_dir=tmp_path / "c")
+    del ctx
+    cam = src.views[2].camera
+    d_res = res.proxy.render_depth(cam)
+    d_src = src.proxy.render_depth(cam)
+    m = masks[src.views[2].id]
+    assert np.median(d_res[m] - d_src[m]) > 0.3
+
+
+def test_selection_covering_nothing(box_room, tmp_path):
+    path, _, _ = box_room
+    out = tmp_path / "o"
+    p = run_cli("chain", path, "inpaint", "--select-box", "10,10,10,11,11,11", "--out", out)
+    assert p.returncode == 2 and "covers no pixel" in p.stderr and not out.exists()
+    assert "Traceback" not in p.stderr
+
+
+def test_no_proxy(box_room, tmp_path):
+    import json
+    import shutil
+
+    path, _, _ = box_room
+    s = tmp_path / "s"
+    shutil.copytree(path, s)
+    data = json.loads((s / "scene.json").read_text())
+    data["proxy"] = None
+    (s / "scene.json").write_text(json.dumps(data))
+    p = run_cli("chain", s, "inpaint", "--select-box", box_arg(), "--out", tmp_path / "o")
+    assert p.returncode == 2 and "mvframe reconstruct" in p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_options(box_room, tmp_path):
+    path, _, _ = box_room
+    p = run_cli("chain", path, "inpaint", "--out", tmp_path / "o")
+    assert p.returncode == 2 and "nothing selected" in p.stderr
+    p = run_cli("chain", path, "inpaint", "--select-box", "1,2,3", "--out", tmp_path / "o")
+    assert p.returncode == 2 and "--select-box" in p.stderr
+    p = run_cli("chain", path, "inpaint", "--mask-view", "v000", "--out", tmp_path / "o")
+    assert p.returncode == 2 and "--mask and --mask-view go together" in p.stderr
+
+
+def test_mask_drawn_in_one_view(box_room, tmp_path):
+    path, _, masks = box_room
+    mfile = tmp_path / "m.png"
+    imageio.write_mask(mfile, masks["v002"])
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--mask-view", "v002", "--mask", mfile,
+                "--out", out)
+    assert p.returncode == 0, p.stderr
+    res = Scene.load(out)
+    assert res.view("v002").mask("inpainted")[masks["v002"]].all()
+    for vid, m in masks.items():  # lifted to 3D and reprojected into the other views
+        if m.sum() > 50:
+            # the box's sides hidden in v002 are not selected elsewhere (measured 0.84-1.0)
+            assert res.view(vid).mask("inpainted")[m].mean() > 0.75
