@@ -200,8 +200,9 @@ def export_cmd(ctx, scene, fmt, out, overwrite):
     click.echo(f"exported {len(s)} views to {out} ({fmt})", err=True)
 
 
-@cli.command("reconstruct", context_settings={"ignore_unknown_options": True,
-                                              "allow_extra_args": True})
+@cli.command("reconstruct", cls=_LazyEpilogCommand, epilog_kind="reconstructor",
+             epilog_what="--method",
+             context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="New scene folder.")
 @click.option("--method", default="cpu", show_default=True, help="Reconstructor to use.")

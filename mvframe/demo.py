@@ -1,8 +1,11 @@
-"""``mvframe demo``: the main job on the built-in example, end to end.
+"""``mvframe demo``: the main job on a built-in example, end to end.
 
-It makes the example scene (cached beside the output), runs the chain of every installed
-editor that declares ``demo_params``, renders a held-out view with the reference renderer
-before and after the edits, and writes a contact sheet PNG and an HTML page with figures.
+It synthesises a small outdoor scene (fixed seed, cached beside the output), reconstructs
+its proxy on the CPU (cached), runs the chain of every installed editor that declares
+``demo_params``, renders a held-out view with the reference renderer before and after the
+edits, and writes a contact sheet PNG and an HTML page with the figures. Everything goes
+through the plugin manager: without the outdoor synthesizer or a reconstructor it falls
+back to the example room, whose proxy is exact.
 """
 
 from __future__ import annotations
@@ -18,26 +21,60 @@ import numpy as np
 from .core import imageio, metrics
 from .core.chain import Step, run_chain
 from .core.context import RunContext
+from .core.errors import InputError
+from .core.paths import atomic_directory
 from .core.plugins import PluginManager
 from .core.scene import Scene
 
-
-def _example(cache: Path, ctx: RunContext) -> Path:
-    from .core.example import make_room_scene
-
-    scene = cache / "example-room-16x320x240-seed0"
-    if not (scene / "scene.json").is_file():
-        if scene.exists():
-            shutil.rmtree(scene)
-        make_room_scene(scene, views=16, width=320, height=240, seed=0)
-    return scene
+#: the demo's synthetic scene: small enough for a few minutes on 2 cores
+OUTDOOR = {"seed": 7, "views": 8, "size": "320x240", "suns": 2, "skies": 1, "spp": 4,
+           "eval_suns": 1, "variant": "street"}
 
 
-def _sheet(rows: list[tuple[str, list[tuple[str, np.ndarray]]]], path: Path) -> None:
+def _cached(folder: Path, make) -> Path:
+    if not (folder / "scene.json").is_file():
+        if folder.exists():
+            shutil.rmtree(folder)
+        with atomic_directory(folder) as tmp:
+            make(tmp)
+    return folder
+
+
+def _scene(cache: Path, ctx: RunContext, plugins: PluginManager, log) -> tuple[Path, str]:
+    names = plugins.names("synthesizer")
+    if "outdoor" in names and "cpu" in plugins.names("reconstructor"):
+        syn = plugins.entry("synthesizer", "outdoor").cls
+        key = "-".join(f"{v}" for v in OUTDOOR.values())
+        t0 = time.perf_counter()
+        raw = _cached(cache / f"outdoor-{key}",
+                      lambda tmp: syn().generate(syn.Params.model_validate(OUTDOOR), tmp, ctx))
+        log("synthesised", raw, time.perf_counter() - t0)
+        rec = plugins.entry("reconstructor", "cpu").cls
+
+        def reconstruct(tmp: Path) -> None:
+            staging = tmp / ".staging"
+            s = rec().reconstruct(raw, rec.Params.model_validate({"quality": "low"}), staging,
+                                  ctx)
+            s.write_into(tmp, move_from=tmp)
+            shutil.rmtree(staging, ignore_errors=True)
+
+        t0 = time.perf_counter()
+        out = _cached(cache / f"outdoor-{key}-reconstructed", reconstruct)
+        log("reconstructed", out, time.perf_counter() - t0)
+        return out, "synthetic street (mvframe synth outdoor), proxy from mvframe reconstruct"
+    from .core.example import ExampleRoom
+
+    out = _cached(cache / "example-room-16x320x240",
+                  lambda tmp: ExampleRoom().generate(
+                      ExampleRoom.Params(views=16, size="320x240"), tmp, ctx))
+    return out, "example room (exact proxy)"
+
+
+def _sheet(rows: list[list[np.ndarray]], path: Path) -> None:
     """Contact sheet: one row per entry, images side by side (labels go in the HTML)."""
     from PIL import Image
 
-    tiles = [[imageio.to_uint8(img) for _, img in imgs] for _, imgs in rows]
+    tiles = [[imageio.to_uint8(img) for img in r] for r in rows]
     h = max(t.shape[0] for r in tiles for t in r)
     w = max(t.shape[1] for r in tiles for t in r)
     cols = max(len(r) for r in tiles)
@@ -55,64 +92,95 @@ def run_demo(out: Path, ctx: RunContext, plugins: PluginManager) -> Path:
     cache = out.parent / ".mvframe-demo-cache"
     cache.mkdir(parents=True, exist_ok=True)
     ctx.cache_dir = cache / "buffers"
+    timings: list[tuple[str, float]] = []
+
+    def log(what, path, secs):
+        timings.append((what, secs))
+        ctx.progress.track(f"demo: {what} ({path.name})", 1).advance()
+
     t_start = time.perf_counter()
-    scene_path = _example(cache, ctx)
+    scene_path, description = _scene(cache, ctx, plugins, log)
     scene = Scene.load(scene_path)
     renderer = plugins.get("renderer", "ulr")
-    held_out = scene.view_ids[len(scene) // 3]
-    figures: dict[str, dict] = {}
+    held_out = scene.view_ids[len(scene) // 2]
+    shown = scene.view_ids[max(0, len(scene) // 2 - 1)]
 
-    tmp_out = out.parent / f".{out.name}.demo-tmp"
-    shutil.rmtree(tmp_out, ignore_errors=True)
-    tmp_out.mkdir(parents=True)
-    steps = []
+    steps, skipped = [], []
     for e in plugins.available("editor"):
         demo = getattr(e.cls, "demo_params", None)
-        if demo is not None:
-            steps.append(Step(e.name, e.cls.Params.model_validate(demo)))
+        if demo is None:
+            continue
+        params = e.cls.Params.model_validate(demo)
+        try:
+            e.cls().check(scene, params)
+        except InputError as exc:
+            skipped.append(f"{e.name}: {exc}")
+            continue
+        steps.append(Step(e.name, params))
+    work = out.parent / f".{out.name}.demo-tmp"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
     edited = scene
     if steps:
-        edited = run_chain(scene_path, steps, tmp_out / "edited-scene", plugins, ctx)
+        t0 = time.perf_counter()
+        edited = run_chain(scene_path, steps, work / "edited-scene", plugins, ctx)
+        timings.append(("chain " + " → ".join(s.editor for s in steps),
+                        time.perf_counter() - t0))
 
+    figures: dict[str, dict] = {}
     v = scene.view(held_out)
-    gt = v.image()
+    photo = v.image()
     t0 = time.perf_counter()
     before, aux = renderer.render(scene, v.camera, renderer.Params(), ctx, exclude=(held_out,))
-    t_render = time.perf_counter() - t0
     cov = aux["coverage"] > 0
-    figures["ulr (held-out view, input scene)"] = {
-        **metrics.image_metrics(before, gt, cov), "seconds": t_render,
+    figures["ULR, held-out view, input scene"] = {
+        **metrics.image_metrics(before, photo, cov), "seconds": time.perf_counter() - t0,
         "coverage": float(cov.mean())}
-    rows = [("input scene", [("photo", gt), ("ULR from the other views", before)])]
+    rows = [[scene.view(shown).image(), edited.view(shown).image()], [photo, before]]
+    labels = [f"view {shown}: input photo | after the edits",
+              f"view {held_out}: photo | ULR from the other views (input scene)"]
     if steps:
-        after, aux2 = renderer.render(edited, v.camera, renderer.Params(), ctx,
-                                      exclude=(held_out,))
-        rows.append(("edited: " + " -> ".join(s.editor for s in steps),
-                     [("edited photo", edited.view(held_out).image()), ("ULR", after)]))
-        figures["ulr (held-out view, edited scene)"] = {
-            "mean_change": float(np.abs(after - before).mean())}
-    _sheet(rows, tmp_out / "contact_sheet.png")
+        after, _ = renderer.render(edited, v.camera, renderer.Params(), ctx,
+                                   exclude=(held_out,))
+        rows[1].append(after)
+        labels[1] += " | ULR of the edited scene"
+        gt = scene.files.get("gt")
+        for k in (shown, held_out):
+            truth = gt / "composite_noobj" / f"{k}.exr" if gt else None
+            m = scene.view(k).mask("removable")
+            if truth is not None and truth.is_file() and m is not None and m.any():
+                t = imageio.read_image(truth, "linear_exr")
+                figures[f"view {k}, removed region vs object-free truth"] = {
+                    "psnr_input": metrics.psnr(scene.view(k).image(), t, m),
+                    "psnr_edited": metrics.psnr(edited.view(k).image(), t, m)}
+    _sheet(rows, work / "contact_sheet.png")
     total = time.perf_counter() - t_start
-    (tmp_out / "figures.json").write_text(json.dumps(figures, indent=1, default=float))
+    (work / "figures.json").write_text(json.dumps(
+        {"scene": description, "figures": figures, "timings_s": dict(timings),
+         "total_s": total}, indent=1, default=float))
+    steps_text = " → ".join(s.editor for s in steps) if steps else "none"
     lines = [
         "<!doctype html><meta charset=utf-8><title>mvframe demo</title>",
         "<h1>mvframe demo</h1>",
-        f"<p>Scene: {html.escape(str(scene_path))} ({len(scene)} views). Held-out view "
-        f"<code>{held_out}</code>. Steps: "
-        + (html.escape(" → ".join(s.editor for s in steps)) if steps else
-           "none (no installed editor declares demo parameters)") + f". Total {total:.1f} s.</p>",
-        "<p>Rows: " + "; ".join(html.escape(r[0] + ": " + ", ".join(n for n, _ in r[1]))
-                                 for r in rows) + "</p>",
+        f"<p>{html.escape(description)}: {len(scene)} views at "
+        f"{scene.views[0].camera.width}x{scene.views[0].camera.height}. Chain: "
+        f"{html.escape(steps_text)}. Total {total:.1f} s.</p>",
+        "<ol>" + "".join(f"<li>{html.escape(t)}</li>" for t in labels) + "</ol>",
         "<img src=contact_sheet.png alt='contact sheet'>",
         "<h2>Figures</h2><table border=1 cellpadding=4><tr><th>what</th><th>metric</th>"
         "<th>value</th></tr>",
     ]
     for what, m in figures.items():
-        for k, val in m.items():
-            lines.append(f"<tr><td>{html.escape(what)}</td><td>{k}</td><td>{val:.4g}</td></tr>")
-    lines.append("</table>")
-    (tmp_out / "index.html").write_text("\n".join(lines) + "\n")
+        for key, val in m.items():
+            lines.append(f"<tr><td>{html.escape(what)}</td><td>{key}</td>"
+                         f"<td>{val:.4g}</td></tr>")
+    lines.append("</table><h2>Timings</h2><ul>")
+    lines += [f"<li>{html.escape(w)}: {s:.1f} s</li>" for w, s in timings]
+    lines.append("</ul>")
+    if skipped:
+        lines.append("<p>Left out: " + html.escape("; ".join(skipped)) + "</p>")
+    (work / "index.html").write_text("\n".join(lines) + "\n")
     if out.exists():
         shutil.rmtree(out)
-    tmp_out.rename(out)
+    work.rename(out)
     return out / "index.html"

@@ -169,11 +169,46 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
         neighbours[zj].append((zi, C))
 
     labels, energy = _greedy_search(e_z, neighbours, node_budget)
-    if labels is None:  # no labelling satisfies every intersection: drop eq. 3.5
-        labels = e_z.argmin(axis=1)
-        energy = float(e_z[np.arange(nz), labels].sum())
+    if labels is None:  # no labelling satisfies every intersection within the budget
+        labels, energy = _soft_labelling(e_z, neighbours)
     plane = np.asarray(labels, dtype=np.int32)[zones]
     return Assignment(plane, zones, np.asarray(labels), energy, crossing)
+
+
+def _soft_labelling(e_z: np.ndarray, neighbours, sweeps: int = 10):
+    """Fallback when no labelling meets every constraint of eq. 3.5: the infinite cost
+    becomes a finite penalty (larger than any e_z) per violated pair, minimised greedily in
+    the search order and then by iterated conditional modes. Returns (labels, energy)."""
+    nz, npl = e_z.shape
+    penalty = 2.0 * float(e_z.max()) + 1.0
+    order = np.argsort(-(e_z.max(axis=1)), kind="stable")
+    label = np.full(nz, -1)
+
+    def local(z: int) -> np.ndarray:
+        cost = e_z[z].copy()
+        for zj, C in neighbours[z]:
+            lj = label[zj]
+            if lj >= 0:
+                ok = np.array([(lab in C and lj in C) for lab in range(npl)])
+                cost += penalty * ~ok
+        return cost
+
+    for z in order:
+        label[z] = int(np.argmin(local(int(z))))
+    for _ in range(sweeps):
+        changed = False
+        for z in order:
+            best = int(np.argmin(local(int(z))))
+            if best != label[z]:
+                label[z], changed = best, True
+        if not changed:
+            break
+    energy = float(e_z[np.arange(nz), label].sum())
+    for z in range(nz):
+        for zj, C in neighbours[z]:
+            if zj > z and not (label[z] in C and label[zj] in C):
+                energy += penalty
+    return label, energy
 
 
 def _greedy_search(e_z: np.ndarray, neighbours, budget: int):

@@ -33,7 +33,7 @@ class InpaintParams(mvframe.Params):
                        "given (and where the selection is recorded)")
     dilate: int = Field(3, ge=0, le=64, description="grow the masks by this many pixels")
     cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
-    max_planes: int = Field(12, ge=1, le=40, description="planes kept after clustering")
+    max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few planes keep the zones of 3.3.2 few)")
     levels: int = Field(3, ge=1, le=6, description="cascaded resolution levels (3.4.1.2)")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
@@ -63,6 +63,7 @@ class Inpaint(mvframe.Editor):
     summary = "multi-view object removal in rectified planes (thesis ch. 3)"
     requires = ("proxy",)
     Params = InpaintParams
+    demo_params = {"layer": "removable", "dilate": 3}
 
     def check(self, scene: mvframe.Scene, params: InpaintParams) -> None:
         if params.mask_view is not None:
@@ -81,6 +82,7 @@ class Inpaint(mvframe.Editor):
     def apply(self, scene: mvframe.Scene, params: InpaintParams,
               ctx: mvframe.RunContext) -> mvframe.Scene:
         t0 = time.perf_counter()
+        self._params = params
         masks = self._masks(scene, params, ctx)
         if not any(m.any() for m in masks.values()):
             raise mvframe.InputError("inpaint: the selection covers no pixel in any view")
@@ -105,7 +107,8 @@ class Inpaint(mvframe.Editor):
             vids = [scene.views[i].id for i in members]
             views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines, ctx)
                      for vid in vids}
-            regions = [r for vid in vids for r in find_regions(vid, views, planes)]
+            regions = [r for vid in vids
+                       for r in find_regions(vid, views, planes, alpha=settings.alpha)]
             cell = 4 * max(1e-6, min((np.nanmin(r.footprint) for r in regions),
                                      default=1e-3))
             groups = group_regions(regions, cell)
@@ -147,8 +150,9 @@ class Inpaint(mvframe.Editor):
         v = scene.view(vid)
         depth = ctx.buffers().get("depth", scene, v).data[..., 0]
         target = mask if mask is not None else np.zeros(depth.shape, bool)
-        metric = scene.metric_scale
-        tol = 0.05 / metric if metric else 0.003 * scene.extent()
+        # source pixels vote for the closest plane within alpha (planes merged by eq. 3.1
+        # gather surfaces up to alpha apart, e.g. facades with different setbacks)
+        tol = self._settings(scene, self._params).alpha
         plane = assign_view(planes, lines, v.camera, depth, target, tol).plane
         return ViewData(v.camera, depth, target, plane)
 
@@ -180,7 +184,7 @@ class Inpaint(mvframe.Editor):
                 if not len(sel):
                     continue
                 H = level.grid.homography_from(cam)
-                coords, jac = resampling.homography_points(H, uv[sel])
+                coords, jac = resampling.homography_points(H, uv[sel], front=False)
                 g = level.grid
                 inside = ((coords[:, 0] >= 0) & (coords[:, 0] < g.width) & (coords[:, 1] >= 0)
                           & (coords[:, 1] < g.height))

@@ -66,9 +66,10 @@ class ViewData:
 
 
 def reprojectable(X: np.ndarray, here: str, views: dict[str, ViewData],
-                  rel_tol: float = 0.02) -> np.ndarray:
+                  rel_tol: float = 0.02, alpha: float = 0.0) -> np.ndarray:
     """Whether plane points X (N, 3) are seen by some other view: in its image, outside its
-    target, and the proxy there lies at the point's depth (nothing in front)."""
+    target, and the proxy there lies at the point's depth, within ``rel_tol`` of it or
+    ``alpha`` (the plane-merging distance of eq. 3.1), whichever is larger."""
     ok = np.zeros(len(X), bool)
     for vid, vd in views.items():
         if vid == here or ok.all():
@@ -82,13 +83,14 @@ def reprojectable(X: np.ndarray, here: str, views: dict[str, ViewData],
         col = uv[idx, 0].astype(int)
         row = uv[idx, 1].astype(int)
         d = vd.depth[row, col]
-        seen = (~vd.target[row, col]) & (d > 0) & (np.abs(d - z[idx]) < rel_tol * z[idx])
+        tol = np.maximum(rel_tol * z[idx], alpha)
+        seen = (~vd.target[row, col]) & (d > 0) & (np.abs(d - z[idx]) < tol)
         ok[idx[seen]] = True
     return ok
 
 
 def find_regions(view_id: str, views: dict[str, ViewData], planes: list[Plane],
-                 min_pixels: int = 20) -> list[Region]:
+                 min_pixels: int = 20, alpha: float = 0.0) -> list[Region]:
     """The target regions of one view, per plane and connected component."""
     import cv2
 
@@ -107,12 +109,17 @@ def find_regions(view_id: str, views: dict[str, ViewData], planes: list[Plane],
             uv = np.stack([cols + 0.5, rows + 0.5], -1)
             X = rays_to_plane(cam, planes[pi], uv)
             good = np.isfinite(X[:, 0])
+            # a plane point beyond anything the proxy shows is not where the pixel looks
+            # (rays grazing the plane); such pixels are left to the membrane fill
+            far = 1.5 * float(vd.depth.max())
+            good &= np.linalg.norm(np.nan_to_num(X) - cam.center, axis=1) < far
             if good.sum() < min_pixels:
                 continue
             X, uv = X[good], uv[good]
             out.append(Region(
                 view=view_id, plane=int(pi), pixels=np.stack([cols[good], rows[good]], -1),
-                ab=planes[pi].to_plane_coords(X), reprojectable=reprojectable(X, view_id, views),
+                ab=planes[pi].to_plane_coords(X),
+                reprojectable=reprojectable(X, view_id, views, alpha=alpha),
                 footprint=footprint(cam, planes[pi], uv)))
     return out
 

@@ -54,7 +54,7 @@ class Plane:
 
 
 def sample_surface(proxy: mvframe.Proxy, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Area-weighted random points (count, 3) on the proxy surface, plus its vertices."""
+    """Area-weighted random points (count, 3) on the proxy surface."""
     tri = proxy.vertices[proxy.faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     if area.sum() <= 0:
@@ -65,7 +65,7 @@ def sample_surface(proxy: mvframe.Proxy, count: int, rng: np.random.Generator) -
     a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
     t = tri[f]
     pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
-    return np.concatenate([pts, proxy.vertices])
+    return pts
 
 
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -77,19 +77,23 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def ransac_planes(points: np.ndarray, threshold: float, min_support: int,
-                  max_planes: int = 30, hypotheses: int = 256, rounds: int = 8,
-                  rng: np.random.Generator | None = None) -> list[tuple[np.ndarray, float,
-                                                                        np.ndarray]]:
+                  max_planes: int = 30, hypotheses: int = 256, rounds: int = 4,
+                  preview: int = 3000, rng: np.random.Generator | None = None
+                  ) -> list[tuple[np.ndarray, float, np.ndarray]]:
     """Sequential RANSAC: repeatedly the plane with the most inliers within ``threshold``,
     refitted by least squares, its inliers removed, until fewer than ``min_support``.
 
-    Hypotheses are evaluated in vectorised batches. Returns ``[(normal, d, inlier_index)]``.
+    Hypotheses are scored in vectorised batches on a random preview of ``preview`` of the
+    remaining points (preemptive scoring); only the winner is counted on all of them.
+    Returns ``[(normal, d, inlier_index)]``.
     """
     rng = rng or np.random.default_rng(0)
     remaining = np.arange(len(points))
     out = []
     while len(remaining) >= max(3, min_support) and len(out) < max_planes:
         P = points[remaining]
+        Q = P[rng.choice(len(P), preview, replace=False)] if len(P) > preview else P
+        Q = Q.astype(np.float32)
         best_count, best = 0, None
         for _ in range(rounds):
             tri = P[rng.integers(0, len(P), size=(hypotheses, 3))]
@@ -100,15 +104,18 @@ def ransac_planes(points: np.ndarray, threshold: float, min_support: int,
                 continue
             n = n[ok] / ln[ok, None]
             d = np.einsum("ij,ij->i", n, tri[ok, 0])
-            counts = (np.abs(P @ n.T - d) < threshold).sum(axis=0)
+            counts = (np.abs(Q @ n.T.astype(np.float32) - d.astype(np.float32))
+                      < threshold).sum(axis=0)
             i = int(np.argmax(counts))
             if counts[i] > best_count:
                 best_count, best = int(counts[i]), (n[i], d[i])
-        if best is None or best_count < min_support:
+        if best is None or best_count * len(P) / len(Q) < min_support:
             break
         n, d = best
         for _ in range(2):  # refit on inliers, re-collect
             inl = np.abs(P @ n - d) < threshold
+            if inl.sum() < 3:
+                break
             n, d = fit_plane(P[inl])
         inl = np.abs(P @ n - d) < threshold
         if inl.sum() < min_support:
@@ -143,8 +150,8 @@ def orient_normals(planes: list[tuple[np.ndarray, float, np.ndarray]], viewpoint
 def cluster_planes(planes, points: np.ndarray, alpha: float,
                    max_angle_degrees: float = 10.0) -> list[tuple[np.ndarray, float, np.ndarray]]:
     """Hierarchical (complete-linkage) clustering of planes with the distance of eq. 3.1,
-    cut where normals differ by more than ``max_angle_degrees``; each cluster is refitted
-    on the union of its inliers."""
+    cut where normals differ by more than ``max_angle_degrees``; each cluster takes the
+    plane of its best-supported member and the support of all."""
     if len(planes) <= 1:
         return list(planes)
     from scipy.cluster.hierarchy import fcluster, linkage
@@ -164,9 +171,9 @@ def cluster_planes(planes, points: np.ndarray, alpha: float,
     for lab in np.unique(labels):
         members = [planes[i] for i in np.flatnonzero(labels == lab)]
         idx = np.concatenate([m[2] for m in members])
-        n, d = fit_plane(points[idx])
-        if n @ members[0][0] < 0:
-            n, d = -n, -d
+        # the cluster keeps the plane of its best-supported member (refitting on the union
+        # would put e.g. a road and its 15 cm kerb on a plane matching neither)
+        n, d, _ = max(members, key=lambda m: len(m[2]))
         out.append((n, d, idx))
     out.sort(key=lambda p: -len(p[2]))
     return out
@@ -211,7 +218,7 @@ def orient_bases(planes: list[Plane], up: np.ndarray,
     return md
 
 
-def estimate_planes(scene: mvframe.Scene, *, samples: int = 60000, threshold: float | None = None,
+def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: float | None = None,
                     alpha: float | None = None, min_support_fraction: float = 0.01,
                     max_planes: int = 12, seed: int = 0) -> list[Plane]:
     """The scene's planes, ready for rectification (thesis 3.3.1).

@@ -82,9 +82,13 @@ def _with_margin(box, group: Group):
 
 
 def sample_sources(grid: RectifiedGrid, scene: mvframe.Scene, views: dict[str, ViewData],
-                   settings: Settings):
+                   settings: Settings, plane_index: int):
     """Candidate source colours (L, h, w, 3) (sRGB encoding), costs D_p (L, h, w) of eq.
-    3.8 (inf where a view cannot provide the pixel) and inverse areas (L, h, w)."""
+    3.8 (inf where a view cannot provide the pixel) and inverse areas (L, h, w).
+
+    A view provides a grid pixel when the image pixel it lands on is a source pixel
+    assigned to this plane (3.3.2) and not a target, and the proxy point there is within
+    5 alpha of the plane point (not another object in front)."""
     h, w = grid.height, grid.width
     colours, costs, areas = [], [], []
     X = grid.world(grid.pixel_centres())
@@ -94,21 +98,36 @@ def sample_sources(grid: RectifiedGrid, scene: mvframe.Scene, views: dict[str, V
         inside = (z > 0) & cam.in_image(uv)
         if inside.mean() < 1e-4:
             continue
-        H = grid.homography_to(cam)
-        coords, jac = resampling.homography_coords(H, (h, w))
-        img = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
-        values, inv_area = resampling.ewa_sample(img, coords, jac, mask=~vd.target)
         col = np.clip(uv[..., 0].astype(int), 0, cam.width - 1)
         row = np.clip(uv[..., 1].astype(int), 0, cam.height - 1)
         d = vd.depth[row, col]
         # D_M: distance between the plane point and the proxy point seen through it
         dm = np.abs(z - d) / np.maximum(z, 1e-9) * np.linalg.norm(X - cam.center, axis=-1)
-        ok = inside & (d > 0) & ~vd.target[row, col] & np.isfinite(values).all(-1)
-        ok &= dm < settings.alpha  # the pixel shows something off the plane
-        cost = np.where(ok, inv_area + settings.gamma * dm * settings.metres_per_unit, np.inf)
-        colours.append(np.where(ok[..., None], np.nan_to_num(values), 0).astype(np.float32))
+        # the thesis weighs D_M in the cost only; points far off the plane (another object
+        # in front, > 5 alpha) are not the plane at all
+        ok = inside & (d > 0) & ~vd.target[row, col] & (dm < 5 * settings.alpha)
+        ok &= vd.plane[row, col] == plane_index
+        if not ok.any():
+            continue
+        H = grid.homography_to(cam)
+        rows, cols = np.nonzero(ok)
+        pts = np.stack([cols + 0.5, rows + 0.5], -1).astype(np.float64)
+        coords, jac = resampling.homography_points(H, pts)
+        img = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
+        vals, inv = resampling.ewa_sample(img, coords[:, None], jac[:, None], mask=~vd.target)
+        vals, inv = vals[:, 0], inv[:, 0]
+        good = np.isfinite(vals).all(-1)
+        values = np.zeros((h, w, 3), np.float32)
+        inv_area = np.full((h, w), np.inf, np.float32)
+        keep = np.zeros((h, w), bool)
+        values[rows[good], cols[good]] = vals[good]
+        inv_area[rows[good], cols[good]] = inv[good]
+        keep[rows[good], cols[good]] = True
+        # eq. 3.8 (D_M in metres)
+        cost = np.where(keep, inv_area + settings.gamma * dm * settings.metres_per_unit, np.inf)
+        colours.append(values)
         costs.append(cost.astype(np.float32))
-        areas.append(np.where(ok, inv_area, np.inf).astype(np.float32))
+        areas.append(inv_area)
     if not colours:
         return (np.zeros((0, h, w, 3), np.float32), np.zeros((0, h, w), np.float32),
                 np.zeros((0, h, w), np.float32))
@@ -155,7 +174,7 @@ def inpaint_group(group: Group, planes: list[Plane], scene: mvframe.Scene,
             continue
         lo, hi = _with_margin(box, group)
         grid = RectifiedGrid.covering(plane, lo, hi, finest * 2**level)
-        colours, costs, areas = sample_sources(grid, scene, views, settings)
+        colours, costs, areas = sample_sources(grid, scene, views, settings, group.plane)
         h, w = grid.height, grid.width
         if len(costs):
             labels = labelling.label_sources(costs, colours)
