@@ -33,7 +33,8 @@ class InpaintParams(mvframe.Params):
                        "given (and where the selection is recorded)")
     dilate: int = Field(3, ge=0, le=64, description="grow the masks by this many pixels")
     cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
-    max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few planes keep the zones of 3.3.2 few)")
+    max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few "
+                            "planes keep the zones of 3.3.2 few)")
     levels: int = Field(3, ge=1, le=6, description="cascaded resolution levels (3.4.1.2)")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
