@@ -85,6 +85,18 @@ class Proxy:
         self._lock = threading.Lock()
         self._face_normals: np.ndarray | None = None
 
+    def __getstate__(self):
+        # the Embree scene and the lock are rebuilt on the other side (process / Ray
+        # executors pickle scenes with their proxy)
+        state = dict(self.__dict__)
+        state["_scene"] = None
+        state.pop("_lock", None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     # -- construction and I/O --------------------------------------------------------------
     @classmethod
     def load(cls, mesh_path: str | Path, attributes_path: str | Path | None = None) -> Proxy:

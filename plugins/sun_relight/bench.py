@@ -1,0 +1,109 @@
+"""``mvframe bench relight``: relit views of a held-out synthetic scene against the truth
+rendered at the target sun (thesis 4.5.4-4.5.5, Table 4.1): the full model and its four
+ablations (trained by the same command with the same budget), the shipped weights, and
+the baselines ``identity`` (the input unchanged) and ``proxy_shadows``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+import mvframe
+
+from .buffers import apply_proxy_shadows, relight_inputs
+from .editor import SHIPPED_WEIGHTS
+from .estimate import estimate_source_sun
+from .network import load_weights, predict
+from .sun import angle_between_deg
+
+#: the five Table 4.1 entries, each a weights file in this folder (same training budget)
+ABLATION_DIR = SHIPPED_WEIGHTS.parent / "ablations"
+ENTRIES = ("full", "no_refinement", "grey_shadows", "no_buffers", "no_augmentation")
+
+
+class RelightBenchParams(mvframe.Params):
+    targets: int = Field(3, ge=1, description="target suns evaluated (sun_01, sun_02, ...)")
+    views: int = Field(4, ge=1, description="views evaluated per target sun")
+    weights_dir: str | None = Field(None, description="folder with full.safetensors, "
+                                    "no_refinement.safetensors, ... (default: the plugin's)")
+
+
+def _layer(gt: Path, layer: str, vid: str) -> np.ndarray:
+    return mvframe.imageio.read_image(gt / "layers" / layer / f"{vid}.exr", "linear_exr")
+
+
+class RelightBenchmark(mvframe.Benchmark):
+    """Relighting against synthetic truth; run it on a held-out scene after
+    `mvframe reconstruct`, so every input comes from the MVS proxy."""
+
+    name = "relight"
+    summary = "relit views vs truth: full model, ablations, shipped, identity, proxy_shadows"
+    Params = RelightBenchParams
+
+    def run(self, scene_path: Path, params: RelightBenchParams,
+            ctx: mvframe.RunContext) -> dict[str, Any]:
+        scene = mvframe.Scene.load(scene_path)
+        gt = scene.files.get("gt")
+        synth = scene.metadata.get("synth", {})
+        suns = synth.get("suns", [])
+        if gt is None or len(suns) < 2:
+            raise mvframe.InputError(f"--scene {scene_path}: needs a synthetic scene with at "
+                                     "least 2 suns (mvframe synth outdoor) and its gt/")
+        if not scene.has_proxy:
+            raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
+                                           "reconstruct` on it first")
+        src = np.asarray(suns[0]["direction"], float)
+        targets = suns[1 : 1 + params.targets]
+        views = scene.views[:: max(1, len(scene) // params.views)][: params.views]
+        folder = Path(params.weights_dir) if params.weights_dir else ABLATION_DIR
+        models = {k: folder / f"{k}.safetensors" for k in ENTRIES}
+        models["shipped"] = SHIPPED_WEIGHTS
+        loaded = {k: load_weights(p)[0] for k, p in models.items() if p.is_file()}
+        missing = sorted(set(models) - set(loaded))
+        sums: dict[str, dict[str, list[float]]] = {}
+        timing: dict[str, float] = {}
+        for t in targets:
+            tgt = np.asarray(t["direction"], float)
+            for v in views:
+                truth = _layer(gt, t["name"], v.id) + _layer(gt, "sky_00", v.id)
+                t0 = time.perf_counter()
+                inputs = relight_inputs(scene, v, src, tgt, ctx)
+                t_buf = time.perf_counter() - t0
+                outs = {"identity": inputs["image"],
+                        "proxy_shadows": apply_proxy_shadows(inputs["image"],
+                                                             inputs["shadow_src"],
+                                                             inputs["shadow_tgt"],
+                                                             valid=inputs["valid"] > 0)}
+                for k, model in loaded.items():
+                    grey = model.config.grey_shadows
+                    inp = relight_inputs(scene, v, src, tgt, ctx, grey_shadows=True) if grey \
+                        else inputs
+                    t0 = time.perf_counter()
+                    outs[k] = predict(model, inp)["output"]
+                    timing[k] = timing.get(k, 0.0) + time.perf_counter() - t0 + t_buf
+                for k, img in outs.items():
+                    m = mvframe.metrics.image_metrics(img, truth)
+                    for key, val in m.items():
+                        sums.setdefault(k, {}).setdefault(key, []).append(val)
+        n = len(targets) * len(views)
+        results = {k: {key: float(np.mean(vals)) for key, vals in d.items()}
+                   for k, d in sums.items()}
+        for k, secs in timing.items():
+            results[k]["seconds_per_view"] = secs / n
+        ours = "full" if "full" in results else ("shipped" if "shipped" in results else None)
+        est = estimate_source_sun(scene, ctx)
+        err = angle_between_deg(est.direction, src)
+        for k in results:
+            if k not in ("identity", "proxy_shadows"):
+                results[k]["source_sun_error_deg"] = err
+        size = f"{views[0].camera.width}x{views[0].camera.height}"
+        out = {"scene": str(scene_path), "ours": ours, "results": results,
+               "views": [v.id for v in views], "targets": [t["name"] for t in targets],
+               "image_size": size}
+        if missing:
+            out["missing_weights"] = missing
+        return out

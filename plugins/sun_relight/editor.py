@@ -1,0 +1,180 @@
+"""The ``relight`` editor: move the sun in every view (thesis 4.5), with the captured
+shadows removed and new ones cast consistently, by the geometry-aware network of 4.3."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field, field_validator
+
+import mvframe
+
+from .buffers import relight_inputs
+from .estimate import estimate_source_sun
+from .network import load_weights, predict
+from .sun import (
+    az_el_from_direction,
+    check_above_horizon,
+    parse_az_el,
+    parse_shadow_pair,
+    sun_frame,
+    sun_from_shadow_pair,
+    sun_from_text,
+)
+
+#: the weights `mvframe train sun_relight` produced and the editor uses by default
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sun_relight.safetensors"
+
+
+class RelightParams(mvframe.Params):
+    sun: str = Field(description="target sun AZIMUTH,ELEVATION in degrees (scene frame: "
+                     "see docs/relight.md)")
+    cloudiness: float = Field(0.0, ge=0, le=1, description="0 sunny ... 1 overcast (4.5.6.1)")
+    view: str | None = Field(None, description="relight only this view (default: all)")
+    source_sun: str | None = Field(None, description="the captured sun: AZ,EL, or 'auto' to "
+                                   "estimate it from the shadows (default: the scene's "
+                                   "lighting.sun)")
+    source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
+                                           "point and its shadow: X,Y,Z:X,Y,Z (proxy frame)")
+    weights: str | None = Field(None, description="network weights (.safetensors; default: "
+                                "the shipped ones)")
+    sun_path: str | None = Field(None, description="JSON list of [azimuth, elevation]: also "
+                                 "write a time-lapse of --view (frames and mp4) under the "
+                                 "scene's files")
+
+    @field_validator("sun")
+    @classmethod
+    def _sun(cls, v: str) -> str:
+        parse_az_el(v, "--sun")
+        return v
+
+
+def _source_sun(scene, params: RelightParams, ctx) -> np.ndarray:
+    frame = sun_frame(scene)
+    if params.source_from_shadow is not None:
+        caster, shadow = parse_shadow_pair(params.source_from_shadow)
+        return sun_from_shadow_pair(caster, shadow, frame)
+    if params.source_sun == "auto":
+        return estimate_source_sun(scene, ctx).direction
+    if params.source_sun is not None:
+        return sun_from_text(frame, params.source_sun, "--source-sun")
+    if scene.lighting.sun is None:
+        raise mvframe.RequirementError(
+            "relight: the scene records no sun direction: give --source-sun AZ,EL, "
+            "--source-sun auto or --source-from-shadow X,Y,Z:X,Y,Z")
+    return check_above_horizon(frame, np.asarray(scene.lighting.sun.direction),
+                               "the scene's sun")
+
+
+def _weights(params: RelightParams) -> Path:
+    p = Path(params.weights) if params.weights else SHIPPED_WEIGHTS
+    if not p.is_file():
+        raise mvframe.InputError(f"relight: weights file {p} not found (train them with "
+                                 "`mvframe train sun_relight` or pass --weights)")
+    return p
+
+
+def relight_view(scene, view, source, target, cloudiness, model, ctx, image=None):
+    """The relit linear image (H, W, 3) of one view (or of ``image`` seen from it)."""
+    inputs = relight_inputs(scene, view, source, target, ctx, image=image,
+                            grey_shadows=model.config.grey_shadows)
+    return predict(model, inputs, cloudiness=cloudiness)["output"]
+
+
+class Relight(mvframe.Editor):
+    """Relight every view for a new sun direction (thesis chapter 4): shadows of the
+    captured sun removed, the new sun's cast consistently, through the proxy."""
+
+    name = "relight"
+    summary = "move the sun: multi-view relighting with a geometry-aware network (ch. 4)"
+    requires = ("proxy",)
+    Params = RelightParams
+    demo_params = {"sun": "250,25"}
+
+    def check(self, scene, params: RelightParams) -> None:
+        frame = sun_frame(scene)
+        sun_from_text(frame, params.sun, "--sun")  # below the horizon -> InputError
+        _weights(params)
+        if params.view is not None:
+            scene.view(params.view)
+        if params.source_sun not in (None, "auto"):
+            sun_from_text(frame, params.source_sun, "--source-sun")
+        if params.source_sun is not None and params.source_from_shadow is not None:
+            raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
+        if params.source_from_shadow is not None:
+            parse_shadow_pair(params.source_from_shadow)
+        if params.sun_path is not None:
+            _read_path(params.sun_path, frame)
+        if params.source_sun is None and params.source_from_shadow is None and \
+                scene.lighting.sun is None:
+            raise mvframe.RequirementError(
+                "relight: the scene records no sun direction: give --source-sun AZ,EL, "
+                "--source-sun auto or --source-from-shadow X,Y,Z:X,Y,Z")
+
+    def apply(self, scene, params: RelightParams, ctx) -> mvframe.Scene:
+        frame = sun_frame(scene)
+        target = sun_from_text(frame, params.sun, "--sun")
+        source = _source_sun(scene, params, ctx)
+        model, meta = load_weights(_weights(params))
+        out = ctx.derive(scene, self.name)
+        views = [v for v in scene.views if params.view in (None, v.id)]
+        tr = ctx.progress.track("relight", len(views))
+        for v in views:
+            out.set_image(v.id, relight_view(scene, v, source, target, params.cloudiness,
+                                             model, ctx))
+            tr.advance()
+        out.lighting = mvframe.Lighting(sun=mvframe.Sun(direction=target),
+                                        sky=scene.lighting.sky,
+                                        indoor_lights=scene.lighting.indoor_lights)
+        az, el = az_el_from_direction(frame, source)
+        out.metadata["relight"] = {"source_sun_az_el": [az, el],
+                                   "target_sun_az_el": list(parse_az_el(params.sun)),
+                                   "cloudiness": params.cloudiness,
+                                   "weights": meta.get("name", str(_weights(params).name))}
+        if params.sun_path is not None:
+            self._timelapse(scene, out, params, source, model, ctx)
+        return out
+
+    def _timelapse(self, scene, out, params, source, model, ctx) -> None:
+        """Frames and an mp4 of one view under the suns of --sun-path (4.5.6.2)."""
+        import cv2
+
+        frame = sun_frame(scene)
+        suns = _read_path(params.sun_path, frame)
+        view = scene.view(params.view) if params.view else scene.views[0]
+        folder = ctx.scratch("timelapse")
+        frames = []
+        for i, s in enumerate(suns):
+            img = relight_view(scene, view, source, s, params.cloudiness, model, ctx)
+            p = folder / f"frame_{i:04d}.png"
+            mvframe.imageio.write_image(p, img, "srgb8")
+            frames.append(mvframe.imageio.to_uint8(img))
+        h, w = frames[0].shape[:2]
+        vw = cv2.VideoWriter(str(folder / "timelapse.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                             12.0, (w, h))
+        for f in frames:
+            vw.write(np.ascontiguousarray(f[..., ::-1]))
+        vw.release()
+        out.add_file("timelapse", folder)
+
+
+def _read_path(path: str, frame) -> list[np.ndarray]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise mvframe.InputError(f"--sun-path {path}: file not found") from None
+    except json.JSONDecodeError as exc:
+        raise mvframe.InputError(f"--sun-path {path}: not valid JSON ({exc})") from None
+    if not isinstance(data, list) or not data:
+        raise mvframe.InputError(f"--sun-path {path}: expected a list of [azimuth, elevation]")
+    out = []
+    for i, item in enumerate(data):
+        try:
+            az, el = (float(x) for x in item)
+        except (TypeError, ValueError):
+            raise mvframe.InputError(f"--sun-path {path}: entry {i} is not [azimuth, "
+                                     "elevation]") from None
+        out.append(sun_from_text(frame, f"{az},{el}", f"--sun-path entry {i}"))
+    return out

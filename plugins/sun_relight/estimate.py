@@ -1,0 +1,233 @@
+"""``--source-sun auto``: estimate the capture's sun from its images and proxy shadows.
+
+The thesis (4.5) asks the user to click a shadow caster and its shadow; this module
+searches the hemisphere instead for the direction whose proxy shadows best explain the
+dark regions of the images.
+
+Criterion. For a few views spread over the capture (``max_views``, default 6), the proxy
+points of a regular subsample of pixels (about ``width`` columns, from the cached
+:class:`~mvframe_sun_relight.buffers.ViewGeometryBuffer`) and the block-averaged log
+luminance of the image at those pixels are taken once. For a candidate sun direction d
+each point gets its predicted direct sunlight ``V(d) * max(0, n . d)``: V in {0, 1} the
+sun visibility exactly as in the shadow masks (cast and attached shadows), times the
+Lambertian cosine (``lambert=False``: V alone). The score of a view is the correlation,
+over the pixels with geometry, between that prediction and the log luminance, both
+**high-passed** (minus their local mean in a Gaussian window of ``sigma`` subsampled
+pixels, normalised over the pixels with geometry), each pixel weighted by the proxy's MVS
+confidence (``use_confidence``): comparing each pixel with its neighbourhood rather than
+with the whole image makes the score insensitive to albedo that varies slowly or per
+surface, the log makes it insensitive to exposure and to the sun's intensity (a shadow
+is a ratio), and the correlation is scale-free, so views weigh equally. The score of d is
+the mean over views; a prediction that explains nothing scores 0.
+
+On the exact geometry of the synthetic scenes this finds the sun within about 1 degree;
+on a poor MVS proxy (holes, floating fragments) the predicted shadows themselves are
+wrong and the error grows (docs: the measured figures).
+
+Search. A Fibonacci grid of ``coarse`` directions over the hemisphere above
+``min_elevation`` (about 9 degrees apart for 160), then a pattern search in
+(azimuth, elevation) from the best ``starts`` of them, with steps halving from 4 to 0.25
+degrees. Shadow rays only: a few tens of thousands per evaluation, a few hundred
+evaluations, seconds per scene.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mvframe import InputError, RunContext, Scene, View
+
+from .buffers import (
+    DEFAULT_OFFSET,
+    ViewGeometryBuffer,
+    _dot3,
+    _require_proxy,
+    cast_shadows,
+    luminance,
+)
+from .sun import az_el_from_direction, direction_from_az_el, sun_frame
+
+
+@dataclass
+class SunEstimate:
+    """Result of :func:`estimate_source_sun`: ``direction`` unit (3,) towards the sun,
+    its azimuth and elevation in the scene's sun frame (degrees), the score (mean
+    high-passed correlation, in [-1, 1]), the number of directions evaluated, the seconds
+    taken and the view ids used."""
+
+    direction: np.ndarray
+    azimuth_deg: float
+    elevation_deg: float
+    score: float
+    evaluations: int
+    seconds: float
+    views: tuple[str, ...] = field(default_factory=tuple)
+
+
+@dataclass
+class _Samples:
+    points: np.ndarray  # (N, 3) float32, valid pixels only
+    normals: np.ndarray  # (N, 3)
+    grid: tuple[int, int]  # (rows, cols)
+    index: np.ndarray  # (N,) flat index of each valid sample in the grid
+    lum_hp: np.ndarray  # (N,) high-passed log luminance, zero weighted mean
+    lum_norm: float
+    weight: np.ndarray  # (N,) float64 sample weights (MVS confidence), sum 1
+
+
+def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
+    import cv2
+
+    k = int(2 * math.ceil(3 * sigma) + 1)
+    return cv2.GaussianBlur(a.astype(np.float32), (k, k), sigma,
+                            borderType=cv2.BORDER_REFLECT)
+
+
+def _highpass(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
+    """``values - local mean`` over ``valid`` (both (rows, cols)); 0 where not valid."""
+    if sigma <= 0:
+        m = values[valid].mean() if valid.any() else 0.0
+        return np.where(valid, values - m, 0.0)
+    w = _blur(valid.astype(np.float32), sigma)
+    mean = _blur(np.where(valid, values, 0.0), sigma) / np.maximum(w, 1e-6)
+    return np.where(valid, values - mean, 0.0)
+
+
+def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float,
+             use_confidence: bool = True) -> _Samples | None:
+    g = ctx.buffers().get(ViewGeometryBuffer, scene, view).data
+    h, w = g.shape[:2]
+    s = max(1, w // max(width, 1))
+    rows, cols = h // s, w // s
+    if rows < 2 or cols < 2:
+        return None
+    img = view.image()[: rows * s, : cols * s]
+    lum = luminance(img).reshape(rows, s, cols, s).mean(axis=(1, 3))
+    sub = g[s // 2: rows * s: s, s // 2: cols * s: s][:rows, :cols]
+    valid = sub[..., 8] > 0
+    if valid.sum() < 16:
+        return None
+    floor = max(float(np.percentile(lum[valid], 1)) * 0.5, 1e-6)
+    loglum = np.log(np.maximum(lum, floor))
+    hp = _highpass(loglum, valid, sigma)
+    idx = np.flatnonzero(valid.reshape(-1))
+    flat = sub.reshape(-1, sub.shape[-1])[idx]
+    wt = np.clip(flat[:, 7].astype(np.float64), 0, None) if use_confidence else \
+        np.ones(len(idx))
+    if wt.sum() <= 0:
+        return None
+    wt /= wt.sum()
+    lh = hp.reshape(-1)[idx].astype(np.float64)
+    lh = lh - float(np.sum(wt * lh))
+    norm = math.sqrt(float(np.sum(wt * lh * lh)))
+    if norm <= 1e-9:
+        return None
+    return _Samples(points=np.ascontiguousarray(flat[:, 0:3]),
+                    normals=np.ascontiguousarray(flat[:, 3:6]), grid=(rows, cols), index=idx,
+                    lum_hp=lh, lum_norm=norm, weight=wt)
+
+
+def _score_view(scene: Scene, smp: _Samples, sun: np.ndarray, offset: float,
+                sigma: float, lambert: bool = False) -> float:
+    lit = cast_shadows(scene.proxy, smp.points, smp.normals,
+                       np.ones(len(smp.points), dtype=bool), sun, offset)
+    rows, cols = smp.grid
+    v = np.zeros(rows * cols, dtype=np.float32)
+    valid = np.zeros(rows * cols, dtype=bool)
+    if lambert:
+        v[smp.index] = lit * np.clip(_dot3(smp.normals, sun), 0, 1)
+    else:
+        v[smp.index] = lit
+    valid[smp.index] = True
+    hp = _highpass(v.reshape(rows, cols), valid.reshape(rows, cols), sigma).reshape(-1)
+    f = hp[smp.index].astype(np.float64)
+    w = smp.weight
+    f -= float(np.sum(w * f))
+    n = math.sqrt(float(np.sum(w * f * f)))
+    if n <= 1e-9:
+        return 0.0
+    return float(np.sum(w * f * smp.lum_hp)) / (n * smp.lum_norm)
+
+
+def fibonacci_hemisphere(n: int, min_elevation_deg: float = 3.0) -> np.ndarray:
+    """About ``n`` (azimuth, elevation) pairs in degrees (K, 2), evenly spread over the
+    part of the hemisphere above ``min_elevation_deg``."""
+    z0 = math.sin(math.radians(min_elevation_deg))
+    k = np.arange(n) + 0.5
+    z = z0 + (1 - z0) * k / n
+    az = np.degrees(k * math.pi * (3 - math.sqrt(5))) % 360.0
+    return np.stack([az, np.degrees(np.arcsin(z))], axis=1)
+
+
+def pick_views(scene: Scene, max_views: int) -> list[View]:
+    """``max_views`` views spread evenly over the scene's view order."""
+    views = list(scene.views)
+    if len(views) <= max_views:
+        return views
+    idx = np.unique(np.round(np.linspace(0, len(views) - 1, max_views)).astype(int))
+    return [views[i] for i in idx]
+
+
+def estimate_source_sun(scene: Scene, ctx: RunContext, *, views: list[View] | None = None,
+                        max_views: int = 6, width: int = 96, sigma: float = 4.0,
+                        coarse: int = 160, starts: int = 3, min_elevation: float = 3.0,
+                        offset: float = DEFAULT_OFFSET, lambert: bool = True,
+                        use_confidence: bool = True) -> SunEstimate:
+    """Estimate the source sun of ``scene`` (criterion and search in the module docstring).
+
+    ``width``: subsampled columns per view; ``sigma``: high-pass window in subsampled
+    pixels (0: no high-pass, plain correlation); ``offset``: shadow-ray offset relative to
+    the scene extent. InputError when no view has enough geometry and contrast."""
+    t0 = time.perf_counter()
+    _require_proxy(scene)
+    frame = sun_frame(scene)
+    views = views if views is not None else pick_views(scene, max_views)
+    smps = [(v.id, s) for v in views
+            if (s := _samples(scene, v, ctx, width, sigma, use_confidence))]
+    if not smps:
+        raise InputError("--source-sun auto: no view shows enough proxy geometry and "
+                         "contrast to estimate the sun; give --source-sun AZ,EL or "
+                         "--source-from-shadow")
+    off = offset * max(scene.extent(), 1e-12)
+    memo: dict[tuple[float, float], float] = {}
+
+    def score(az: float, el: float) -> float:
+        el = min(max(el, min_elevation), 90.0)
+        key = (round(az % 360.0, 6), round(el, 6))
+        if key not in memo:
+            d = direction_from_az_el(frame, *key)
+            memo[key] = float(np.mean([_score_view(scene, s, d, off, sigma, lambert)
+                                       for _, s in smps]))
+        return memo[key]
+
+    grid = fibonacci_hemisphere(coarse, min_elevation)
+    scores = np.array([score(a, e) for a, e in grid])
+    best = (float(grid[int(np.argmax(scores))][0]), float(grid[int(np.argmax(scores))][1]),
+            float(scores.max()))
+    for i in np.argsort(-scores)[:starts]:
+        az, el = float(grid[i][0]), float(grid[i][1])
+        cur = score(az, el)
+        step = 4.0
+        while step >= 0.25:
+            moved = False
+            daz = step / max(math.cos(math.radians(el)), 0.05)
+            for da, de in ((daz, 0), (-daz, 0), (0, step), (0, -step),
+                           (daz, step), (-daz, step), (daz, -step), (-daz, -step)):
+                a2, e2 = (az + da) % 360.0, min(max(el + de, min_elevation), 90.0)
+                sc = score(a2, e2)
+                if sc > cur + 1e-9:
+                    az, el, cur, moved = a2, e2, sc, True
+                    break
+            if not moved:
+                step /= 2
+        if cur > best[2]:
+            best = (az, el, cur)
+    d = direction_from_az_el(frame, best[0], best[1])
+    az, el = az_el_from_direction(frame, d)
+    return SunEstimate(direction=d, azimuth_deg=az, elevation_deg=el, score=best[2],
+                       evaluations=len(memo), seconds=time.perf_counter() - t0,
+                       views=tuple(i for i, _ in smps))
