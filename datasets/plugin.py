@@ -35,6 +35,7 @@ def mvframe_reconstructors():
 
 @hookimpl
 def mvframe_benchmarks():
+    from .formats.bench import ImportBenchmark
     from .reconstruct import BENCHMARKS as reconstruct_benchmarks
 
-    return list(reconstruct_benchmarks)
+    return [ImportBenchmark, *reconstruct_benchmarks]
