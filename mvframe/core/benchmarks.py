@@ -152,9 +152,10 @@ class RaycastBenchmark(Benchmark):
         build_ours = time.perf_counter() - t0
         t0 = time.perf_counter()
         rs = o3d.t.geometry.RaycastingScene(nthreads=params.threads)
-        rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
-                         o3d.core.Tensor(f.astype(np.uint32)))
-        rays = o3d.core.Tensor(np.concatenate([o, d], axis=1))
+        # open3d's stubs omit the defaults of Tensor(np_array, dtype=None, device=None).
+        rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)),  # type: ignore[call-overload]
+                         o3d.core.Tensor(f.astype(np.uint32)))  # type: ignore[call-overload]
+        rays = o3d.core.Tensor(np.concatenate([o, d], axis=1))  # type: ignore[call-overload]
         rs.cast_rays(rays[:1], nthreads=params.threads)  # builds its BVH
         build_o3d = time.perf_counter() - t0
         # Alternate the two so that load from other processes hits both alike; best of N.
@@ -285,8 +286,8 @@ class StreamBenchmark(Benchmark):
         from .scene import Scene
 
         w, h = parse_size(params.size)
-        with tempfile.TemporaryDirectory(prefix="mvframe-bench-") as tmp:
-            tmp = Path(tmp)
+        with tempfile.TemporaryDirectory(prefix="mvframe-bench-") as tmpdir:
+            tmp = Path(tmpdir)
             if scene_path is None:
                 rng = np.random.default_rng(ctx.seed)
                 tile = (rng.random((h, w, 3)) ** 2).astype(np.float32)

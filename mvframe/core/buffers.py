@@ -81,7 +81,7 @@ class BufferCache:
         }, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
-    def get(self, gen: BufferGenerator | type | str, scene: Scene, view: View,
+    def get(self, gen: BufferGenerator | type[BufferGenerator] | str, scene: Scene, view: View,
             params: Params | dict | None = None) -> Buffer:
         """The buffer of ``view`` from ``gen`` (a generator, its class, or its registered
         name such as ``"depth"``): from the cache when present, else computed, checked for
@@ -91,27 +91,29 @@ class BufferCache:
                 from .plugins import PluginManager
 
                 self.ctx.plugins = PluginManager.load()
-            gen = self.ctx.plugins.get("buffer", gen)
+            g: BufferGenerator = self.ctx.plugins.get("buffer", gen)
         elif isinstance(gen, type):
-            gen = gen()
-        if not isinstance(params, gen.Params):
-            params = gen.Params.model_validate(params or {})
-        key = self.key(gen, scene, view, params)
-        path = self.folder / gen.name / key[:2] / f"{key}.npy"
+            g = gen()
+        else:
+            g = gen
+        if not isinstance(params, g.Params):
+            params = g.Params.model_validate(params or {})
+        key = self.key(g, scene, view, params)
+        path = self.folder / g.name / key[:2] / f"{key}.npy"
         if path.is_file():
             try:
                 data = np.load(path, allow_pickle=False)
                 self.hits += 1
-                return Buffer(gen.name, view.id, data, tuple(gen.channels), key)
+                return Buffer(g.name, view.id, data, tuple(g.channels), key)
             except (OSError, ValueError):
                 pass  # a damaged entry is recomputed
-        data = np.asarray(gen.compute(scene, view, params, self.ctx), dtype=np.float32)
+        data = np.asarray(g.compute(scene, view, params, self.ctx), dtype=np.float32)
         if data.ndim == 2:
             data = data[..., None]
         h, w = view.camera.height, view.camera.width
-        if data.shape != (h, w, len(gen.channels)):
-            raise ValueError(f"buffer generator {gen.name!r} returned {data.shape}, expected "
-                             f"{(h, w, len(gen.channels))}")
+        if data.shape != (h, w, len(g.channels)):
+            raise ValueError(f"buffer generator {g.name!r} returned {data.shape}, expected "
+                             f"{(h, w, len(g.channels))}")
         self.misses += 1
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,4 +122,4 @@ class BufferCache:
             os.replace(tmp, path)
         except OSError as exc:
             self.ctx.logger.warning("buffer cache not written (%s)", exc)
-        return Buffer(gen.name, view.id, data, tuple(gen.channels), key)
+        return Buffer(g.name, view.id, data, tuple(g.channels), key)

@@ -55,6 +55,7 @@ def check_requirements(component: Component, scene: Scene, kind: str = "editor")
 def apply_step(scene: Scene, step: Step, plugins: PluginManager, ctx: RunContext) -> Scene:
     """Run one editor on ``scene`` and return the new scene with its history record."""
     entry = plugins.entry("editor", step.editor)
+    assert entry.cls is not None
     editor = entry.cls()
     check_requirements(editor, scene)
     editor.check(scene, step.params)

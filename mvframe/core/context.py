@@ -115,7 +115,7 @@ class RayExecutor(Executor):
             elif threads:
                 kw["num_cpus"] = threads
             ray.init(**kw)
-        self._remote = {}
+        self._remote: dict[Callable[..., Any], Any] = {}
 
     def map(self, fn, items):
         ray = self._ray

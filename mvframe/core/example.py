@@ -32,10 +32,10 @@ def box_mesh(lo, hi, inward: bool = False) -> tuple[np.ndarray, np.ndarray]:
     v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1])
                   for x in (lo[0], hi[0])])
     quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    f = []
+    tris: list[tuple[int, int, int]] = []
     for a, b, c, d in quads:
-        f += [(a, b, c), (a, c, d)]
-    f = np.array(f)
+        tris += [(a, b, c), (a, c, d)]
+    f = np.array(tris)
     if inward:
         f = f[:, ::-1]
     return v, f

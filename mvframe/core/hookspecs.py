@@ -1,3 +1,5 @@
+# Hook specifications only declare signatures; pluggy never runs their bodies.
+# mypy: disable-error-code="empty-body"
 """Every hook of mvframe, in one place (pluggy project ``mvframe``).
 
 A plugin is a module (or object) found through the entry-point group ``mvframe.plugins``

@@ -128,7 +128,8 @@ def _read_raw(path: Path) -> np.ndarray:
     if not (ext in (".tif", ".tiff") or _png_bit_depth(path) == 16):
         from PIL import Image
 
-        with Image.open(path) as im:
+        with Image.open(path) as f:
+            im: Image.Image = f
             if im.mode not in ("RGB", "L", "RGBA"):
                 im = im.convert("RGBA" if "A" in im.mode or im.mode == "P" else "RGB")
             im.load()

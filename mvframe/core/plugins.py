@@ -16,6 +16,7 @@ from . import hookspecs
 from .components import (
     Benchmark,
     BufferGenerator,
+    Component,
     DatasetAdapter,
     Editor,
     Exporter,
@@ -29,7 +30,7 @@ from .errors import InputError, UnknownComponentError
 ENTRY_POINT_GROUP = "mvframe.plugins"
 
 #: kind -> (hook name, base class)
-KINDS: dict[str, tuple[str, type]] = {
+KINDS: dict[str, tuple[str, type[Component]]] = {
     "editor": ("mvframe_editors", Editor),
     "renderer": ("mvframe_renderers", Renderer),
     "buffer": ("mvframe_buffer_generators", BufferGenerator),
@@ -51,7 +52,7 @@ class Entry:
     plugin: str
     version: str
     status: str = "ok"
-    cls: type | None = None
+    cls: type[Any] | None = None
     summary: str = ""
     error: str = ""
 
@@ -174,16 +175,18 @@ class PluginManager:
         if name:
             return name
         best, best_score = None, 0.0
-        for e in self.available("adapter"):
+        # available() lists only "ok" entries, which always carry their class
+        adapters = [(e.name, e.cls) for e in self.available("adapter") if e.cls is not None]
+        for aname, acls in adapters:
             try:
-                score = float(e.cls().detect(path))
+                score = float(acls().detect(path))
             except Exception:  # noqa: BLE001
                 score = 0.0
             if score > best_score:
-                best, best_score = e.name, score
+                best, best_score = aname, score
         if best is None:
-            looked = "; ".join(f"{e.name}: {e.cls.looks_for or e.cls.summary}"
-                               for e in self.available("adapter")) or "no adapter installed"
+            looked = "; ".join(f"{aname}: {acls.looks_for or acls.summary}"
+                               for aname, acls in adapters) or "no adapter installed"
             raise InputError(f"{path}: no adapter recognises this (looked for {looked}); "
                              "pass --format to choose one")
         return best
@@ -195,13 +198,14 @@ def _new_pm() -> pluggy.PluginManager:
     return pm
 
 
-def _check_component(c: Any, base: type) -> str:
+def _check_component(c: Any, base: type[Component]) -> str:
     if not isinstance(c, type) or not issubclass(c, base):
         return f"{c!r} is not a subclass of {base.__name__}"
     if not isinstance(getattr(c, "name", None), str) or not c.name:
         return f"{c.__name__} has no name"
-    if getattr(c, "__abstractmethods__", None):
-        return f"{c.__name__} does not implement {', '.join(sorted(c.__abstractmethods__))}"
+    abstract = getattr(c, "__abstractmethods__", None)
+    if abstract:
+        return f"{c.__name__} does not implement {', '.join(sorted(abstract))}"
     return ""
 
 

@@ -12,6 +12,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -113,7 +114,8 @@ class Proxy:
             raise SceneFormatError(f"{mesh_path}: the proxy mesh has no triangles")
         colors = None
         vc = getattr(m.visual, "vertex_colors", None)
-        if m.visual.kind == "vertex" and vc is not None and len(vc) == len(m.vertices):
+        if (m.visual is not None and m.visual.kind == "vertex" and vc is not None
+                and len(vc) == len(m.vertices)):
             from .imageio import srgb_to_linear
 
             colors = srgb_to_linear(np.asarray(vc)[:, :3] / 255.0)
@@ -129,7 +131,7 @@ class Proxy:
 
         from .imageio import to_uint8
 
-        kw = {}
+        kw: dict[str, Any] = {}
         if self.vertex_colors is not None:
             kw["vertex_colors"] = to_uint8(self.vertex_colors)
         m = trimesh.Trimesh(self.vertices, self.faces, process=False, **kw)

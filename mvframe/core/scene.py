@@ -12,11 +12,11 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -26,7 +26,7 @@ from .camera import Camera, Vector3
 from .errors import ImageReadError, InputError, SceneFormatError
 from .paths import check_relative, file_digest, resolve_inside, tree_digest
 
-SCENE_FORMAT = "mvframe.scene"
+SCENE_FORMAT: Final = "mvframe.scene"
 SCENE_VERSION = 1
 SCENE_FILE = "scene.json"
 
@@ -342,6 +342,7 @@ class Scene:
         i = self._index.get(view_id)
         if i is None:
             self.view(view_id)  # raises with the list of ids
+        assert i is not None
         v = replace(self._views[i], **changes)
         self._views[i] = v
         return v
@@ -525,7 +526,7 @@ class Scene:
     # -- constructors -----------------------------------------------------------------------
     @classmethod
     def new(cls, staging: str | Path, cameras: list[Camera], images: list[Path],
-            encodings: list[str] | None = None, **kw) -> Scene:
+            encodings: Sequence[imageio.Encoding] | None = None, **kw) -> Scene:
         """A new editable scene from cameras and image files (adapters build scenes so)."""
         encs = encodings or [imageio.default_encoding(p) for p in images]
         views = [View(id=c.id, camera=c, image_path=Path(p), encoding=e)
