@@ -83,7 +83,6 @@ class Inpaint(mvframe.Editor):
     def apply(self, scene: mvframe.Scene, params: InpaintParams,
               ctx: mvframe.RunContext) -> mvframe.Scene:
         t0 = time.perf_counter()
-        self._params = params
         masks = self._masks(scene, params, ctx)
         if not any(m.any() for m in masks.values()):
             raise mvframe.InputError("inpaint: the selection covers no pixel in any view")
@@ -102,11 +101,12 @@ class Inpaint(mvframe.Editor):
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
-        stats = self._stats = {"planes": len(planes), "lines": len(lines),
-                               "clusters": len(order), "groups": 0}
+        stats = {"planes": len(planes), "lines": len(lines), "clusters": len(order),
+                 "groups": 0, "membrane_pixels": 0}
         for members in order:
             vids = [scene.views[i].id for i in members]
-            views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines, ctx)
+            views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines,
+                                          settings.alpha, ctx)
                      for vid in vids}
             regions = [r for vid in vids
                        for r in find_regions(vid, views, planes, alpha=settings.alpha)]
@@ -117,7 +117,8 @@ class Inpaint(mvframe.Editor):
             results = [inpaint_group(g, planes, scene, views, settings) for g in groups]
             stats["groups"] += len(groups)
             for vid in vids:
-                self._write_back(scene, out, vid, views[vid], planes, results + done)
+                stats["membrane_pixels"] += self._write_back(scene, out, vid, views[vid],
+                                                             planes, results + done)
             done += results
         proxy = clean_proxy(scene, masks, ctx)
         proxy = fill_holes(proxy, planes, done)
@@ -147,22 +148,22 @@ class Inpaint(mvframe.Editor):
                         metres_per_unit=metric if metric else 30.0 / ext,
                         alpha=0.3 / metric if metric else 0.01 * ext)
 
-    def _view_data(self, scene, vid, mask, planes, lines, ctx) -> ViewData:
+    def _view_data(self, scene, vid, mask, planes, lines, tol, ctx) -> ViewData:
         v = scene.view(vid)
         depth = ctx.buffers().get("depth", scene, v).data[..., 0]
         target = mask if mask is not None else np.zeros(depth.shape, bool)
-        # source pixels vote for the closest plane within alpha (planes merged by eq. 3.1
-        # gather surfaces up to alpha apart, e.g. facades with different setbacks)
-        tol = self._settings(scene, self._params).alpha
+        # source pixels vote for the closest plane within tol = alpha (planes merged by
+        # eq. 3.1 gather surfaces up to alpha apart, e.g. facades with different setbacks)
         plane = assign_view(planes, lines, v.camera, depth, target, tol).plane
         return ViewData(v.camera, depth, target, plane)
 
     def _write_back(self, scene, out, vid, vd: ViewData, planes: list[Plane],
-                    results: list[GroupResult]) -> None:
+                    results: list[GroupResult]) -> int:
         """Sample the rectified results into the view's target pixels (3.4.4), Poisson
-        blend them with their surroundings, and record which were synthesised."""
+        blend them with their surroundings, and record which were synthesised. Returns
+        the number of pixels no rectified image covered (membrane-filled)."""
         if not vd.target.any():
-            return
+            return 0
         cam = vd.camera
         image = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
         filled = np.zeros(vd.target.shape, bool)
@@ -212,6 +213,7 @@ class Inpaint(mvframe.Editor):
                 synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]
         if filled.any():
             new = poisson.blend_into(image, new, filled)
+        membrane = 0
         rest = vd.target & ~filled
         if rest.any():
             # pixels no rectified image covers (slivers at plane boundaries): membrane fill
@@ -219,9 +221,9 @@ class Inpaint(mvframe.Editor):
             new = poisson.poisson_blend(new, rest, np.zeros_like(new))
             filled |= rest
             synth |= rest
-            self._stats["membrane_pixels"] = self._stats.get("membrane_pixels", 0) + int(
-                rest.sum())
+            membrane = int(rest.sum())
         out.set_image(vid, mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)))
         out.set_mask(vid, "inpainted", filled)
         out.set_mask(vid, "inpainted_synthesised", synth & filled)
         out.set_mask(vid, "inpainted_reprojected", filled & ~synth)
+        return membrane
