@@ -221,6 +221,18 @@ def test_losses_keys_and_refinement_flag():
     assert float(l0["src"]) == 0 and float(l0["tgt"]) == 0
 
 
+def test_loss_reaches_all_three_subnetworks():
+    model = _net()
+    x = _inputs()
+    batch = {"target": torch.rand(2, 3, 36, 44), "cloudy": torch.rand(2, 3, 36, 44),
+             "gt_src": 1 - x["shadow_src"], "gt_tgt": 1 - x["shadow_tgt"],
+             "shadow_tgt": x["shadow_tgt"]}
+    L.relight_losses(_call(model, x), batch)["total"].backward()
+    for sub in (model.refine_src, model.refine_tgt, model.relight):
+        g = sum(float(p.grad.abs().sum()) for p in sub.parameters() if p.grad is not None)
+        assert g > 0
+
+
 def test_loss_decreases_short_training():
     torch.manual_seed(0)
     model = _net(relight_channels=8, relight_blocks=1)

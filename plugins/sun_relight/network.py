@@ -4,13 +4,20 @@ ResNet, their weights file (safetensors + JSON config) and a numpy inference hel
 Architecture (Johnson et al. 2016 generator, as [211] in the thesis): a 5x5 stem conv,
 two 3x3 stride-2 convs down (channels c, 2c, 4c), ``blocks`` residual blocks at 1/4
 resolution, two nearest-upsample + 3x3 convs up (no checkerboard), a 3x3 output conv.
-ReLU activations, He (Kaiming-normal, fan-in) initialisation, zero biases, **no output
-activation** (A.2): the relit image may exceed [0, 1] (training targets are clipped to 2).
+LeakyReLU(0.2) activations, He (Kaiming-normal, fan-in, leaky gain) initialisation, zero
+biases, **no output activation** (A.2): the relit image may exceed [0, 1] (training
+targets are clipped to 2).
 The last conv of each residual branch and the output conv are He-initialised then scaled
 by 0.1, so the shortcuts dominate at the start.
 
-Three choices beyond the thesis, all for training on a CPU in an hour:
+Four choices beyond the thesis, all for training on a CPU in an hour:
 
+- LeakyReLU instead of ReLU: with plain ReLU the 8-channel last layer of the target
+  refiner died within 1 200 steps (0 % active units, gradient 350x smaller than the
+  source refiner's). LeakyReLU keeps the gradient alive, though on the small test data
+  (8-view low-quality proxy, 37 % coverage) the target refiner still settles near the
+  proxy mask after 480 steps. ``negative_slope`` is in the config (0 gives ReLU; files
+  without it load as ReLU);
 - no normalisation layers: instance norm (used by [211]) discards each feature map's mean,
   i.e. the global light level the relighting must change, and batch norm is noisy at
   batch 4;
@@ -82,6 +89,7 @@ class NetConfig:
     refine_channels: int = 8
     refine_blocks: int = 2
     rgb_shadow_channels: int = RGB_SHADOW_CHANNELS
+    negative_slope: float = 0.2
     no_refinement: bool = False
     grey_shadows: bool = False
     no_buffers: bool = False
@@ -99,6 +107,7 @@ class NetConfig:
             raise ValueError(f"unknown config keys {sorted(unknown)}")
         d = dict(d)
         d["illum_names"] = tuple(d.get("illum_names", ()))
+        d.setdefault("negative_slope", 0.0)  # files from before LeakyReLU were ReLU
         return cls(**d)
 
     @classmethod
@@ -125,15 +134,16 @@ class NetConfig:
 
 
 class ResBlock(nn.Module):
-    """conv3x3-ReLU-conv3x3 with an identity shortcut."""
+    """conv3x3-LeakyReLU-conv3x3 with an identity shortcut."""
 
-    def __init__(self, ch: int):
+    def __init__(self, ch: int, slope: float = 0.2):
         super().__init__()
+        self.slope = slope
         self.c1 = nn.Conv2d(ch, ch, 3, padding=1)
         self.c2 = nn.Conv2d(ch, ch, 3, padding=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.c2(F.relu(self.c1(x)))
+        return x + self.c2(F.leaky_relu(self.c1(x), self.slope))
 
 
 class ResnetGenerator(nn.Module):
@@ -141,20 +151,22 @@ class ResnetGenerator(nn.Module):
     (inputs are padded to a multiple of 4 internally and cropped back)."""
 
     def __init__(self, in_ch: int, out_ch: int, ch: int, blocks: int, stem_kernel: int = 5,
-                 head_kernel: int = 3):
+                 head_kernel: int = 3, slope: float = 0.2):
         super().__init__()
+        self.slope = slope
         self.stem = nn.Conv2d(in_ch, ch, stem_kernel, padding=stem_kernel // 2,
                               padding_mode="reflect")
         self.down1 = nn.Conv2d(ch, 2 * ch, 3, stride=2, padding=1)
         self.down2 = nn.Conv2d(2 * ch, 4 * ch, 3, stride=2, padding=1)
-        self.blocks = nn.Sequential(*[ResBlock(4 * ch) for _ in range(blocks)])
+        self.blocks = nn.Sequential(*[ResBlock(4 * ch, slope) for _ in range(blocks)])
         self.up1 = nn.Conv2d(4 * ch, 2 * ch, 3, padding=1)
         self.up2 = nn.Conv2d(2 * ch, ch, 3, padding=1)
         self.head = nn.Conv2d(ch, out_ch, head_kernel, padding=head_kernel // 2,
                               padding_mode="reflect")
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
-                nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="relu")
+                nn.init.kaiming_normal_(m.weight, a=slope, mode="fan_in",
+                                        nonlinearity="leaky_relu")
                 nn.init.zeros_(m.bias)
         # the last conv of every residual branch and the head start small (still He-shaped)
         # so that the identity shortcuts dominate at first
@@ -168,12 +180,13 @@ class ResnetGenerator(nn.Module):
         ph, pw = (-h) % 4, (-w) % 4
         if ph or pw:
             x = F.pad(x, (0, pw, 0, ph), mode="replicate")
-        y = F.relu(self.stem(x))
-        y = F.relu(self.down1(y))
-        y = F.relu(self.down2(y))
+        a = self.slope
+        y = F.leaky_relu(self.stem(x), a)
+        y = F.leaky_relu(self.down1(y), a)
+        y = F.leaky_relu(self.down2(y), a)
         y = self.blocks(y)
-        y = F.relu(self.up1(F.interpolate(y, scale_factor=2.0, mode="nearest")))
-        y = F.relu(self.up2(F.interpolate(y, scale_factor=2.0, mode="nearest")))
+        y = F.leaky_relu(self.up1(F.interpolate(y, scale_factor=2.0, mode="nearest")), a)
+        y = F.leaky_relu(self.up2(F.interpolate(y, scale_factor=2.0, mode="nearest")), a)
         y = self.head(y)
         return y[..., :h, :w]
 
@@ -218,11 +231,13 @@ class SunRelightNet(nn.Module):
         self.config = config
         if not config.no_refinement:
             self.refine_src = ResnetGenerator(config.refiner_in, 1, config.refine_channels,
-                                              config.refine_blocks)
+                                              config.refine_blocks,
+                                              slope=config.negative_slope)
             self.refine_tgt = ResnetGenerator(config.refiner_in, 1, config.refine_channels,
-                                              config.refine_blocks)
+                                              config.refine_blocks,
+                                              slope=config.negative_slope)
         self.relight = ResnetGenerator(config.relight_in, 6, config.relight_channels,
-                                       config.relight_blocks)
+                                       config.relight_blocks, slope=config.negative_slope)
 
     def _refine(self, net: nn.Module, mask: torch.Tensor, rgb: torch.Tensor | None,
                 image: torch.Tensor) -> torch.Tensor:
@@ -292,6 +307,9 @@ def atomic_write(path: Path, write) -> None:
     tmp = path.parent / f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # safetensors creates 0600 files
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -51,30 +51,30 @@ Ablation = Literal["none", "no_refinement", "grey_shadows", "no_buffers", "no_au
 
 class SunRelightParams(Params):
     data: list[str] = Field(description="training scenes: reconstructed synthetic scene "
-                            "folders (or folders of them)")
-    out: str = Field(description="final weights file (.safetensors)")
+                            "folders (or folders of them).")
+    out: str = Field(description="final weights file (.safetensors).")
     minutes: float = Field(60.0, gt=0, le=60 * 24 * 14,
-                           description="training budget in minutes, over all resumed runs")
-    crop: int = Field(128, ge=16, le=1024, description="random crop size in pixels")
-    batch: int = Field(4, ge=1, le=64, description="batch size (thesis: 4)")
-    lr: float = Field(2e-4, gt=0, lt=1, description="Adam learning rate (thesis: 2e-4)")
-    ablation: Ablation = Field("none", description="model ablation of Table 4.1")
-    seed: int = Field(0, ge=0, description="seed of initialisation and sampling")
-    resume: bool = Field(True, description="continue from the checkpoint beside --out")
-    relight_channels: int = Field(32, ge=4, le=128, description="relighting ResNet width")
-    relight_blocks: int = Field(4, ge=1, le=16, description="relighting ResNet residual blocks")
-    refine_channels: int = Field(8, ge=2, le=64, description="refiner ResNet width")
-    refine_blocks: int = Field(2, ge=1, le=16, description="refiner ResNet residual blocks")
+                           description="training budget in minutes, over all resumed runs.")
+    crop: int = Field(128, ge=16, le=1024, description="random crop size in pixels.")
+    batch: int = Field(4, ge=1, le=64, description="batch size (thesis: 4).")
+    lr: float = Field(2e-4, gt=0, lt=1, description="Adam learning rate (thesis: 2e-4).")
+    ablation: Ablation = Field("none", description="model ablation of Table 4.1.")
+    seed: int = Field(0, ge=0, description="seed of initialisation and sampling.")
+    resume: bool = Field(True, description="continue from the checkpoint beside --out.")
+    relight_channels: int = Field(32, ge=4, le=128, description="relighting ResNet width.")
+    relight_blocks: int = Field(4, ge=1, le=16, description="relighting ResNet residual blocks.")
+    refine_channels: int = Field(8, ge=2, le=64, description="refiner ResNet width.")
+    refine_blocks: int = Field(2, ge=1, le=16, description="refiner ResNet residual blocks.")
     colour_suns: int = Field(3, ge=1, le=64, description="source suns whose RGB shadow "
-                             "colours are precomputed (thesis: 5)")
+                             "colours are precomputed (thesis: 5).")
     holdout: list[str] = Field(default_factory=list, description="scene names or synth seeds "
-                               "never to train on (seeds 900-999 always are)")
-    checkpoint_minutes: float = Field(3.0, gt=0, description="minutes between checkpoints")
-    log_every: int = Field(25, ge=1, description="steps between loss log lines")
+                               "never to train on (seeds 900-999 always are).")
+    checkpoint_minutes: float = Field(3.0, gt=0, description="minutes between checkpoints.")
+    log_every: int = Field(25, ge=1, description="steps between loss log lines.")
     max_steps: int | None = Field(None, ge=1, description="stop after this many steps "
-                                  "(tests; default: the budget alone)")
+                                  "(tests; default: the budget alone).")
     cache: str | None = Field(None, description="precompute cache folder (default: "
-                              "CACHE_DIR/sun_relight)")
+                              "CACHE_DIR/sun_relight).")
 
 
 class _Stop(Exception):
