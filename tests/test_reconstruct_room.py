@@ -46,12 +46,12 @@ def room(tmp_path_factory):
 def test_surface_scores_against_true_mesh(room):
     rec, truth, scene = room
     s = surface_scores(rec.proxy, truth, scene.cameras, 0.01 * truth.extent(), samples=30000)
-    # measured 0.86 / 0.22 (10 views, 320x240, --quality low); the bounds leave margin for
-    # thread-order noise. Completeness is low: the far walls are seen by 1-2 views each and
-    # their textures alias at this size, so the consistency filter drops them (a real MVS
-    # hole, kept on purpose).
-    assert s["accuracy"] > 0.75
-    assert s["completeness"] > 0.15
+    # measured 0.83 / 0.33 (10 views, 320x240, --quality low: PatchMatch at 320x240; the
+    # plane sweep it replaced had 0.86 / 0.22); the bounds leave margin for noise.
+    # Completeness stays lowish: the far walls are seen by 1-2 views each and their
+    # textures alias at this size, so the consistency filter drops them (a real MVS hole).
+    assert s["accuracy"] > 0.77
+    assert s["completeness"] > 0.28
 
 
 def test_depth_maps_close_to_true_depth_where_confident(room):
@@ -66,9 +66,9 @@ def test_depth_maps_close_to_true_depth_where_confident(room):
         errs.append(np.abs(depth[m] - gt[m]) / gt[m])
         assert np.all(conf[depth == 0] == 0)
     e = np.concatenate(errs)
-    assert total > 20000
-    assert np.median(e) < 0.01
-    assert (e < 0.02).mean() > 0.9  # measured 0.95
+    assert total > 200_000  # measured 323k of 768k pixels
+    assert np.median(e) < 0.003  # measured 0.0009
+    assert (e < 0.02).mean() > 0.87  # measured 0.90-0.92
 
 
 def test_proxy_has_confidence_and_ground_truth_travels(room):

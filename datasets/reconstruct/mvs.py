@@ -1,11 +1,16 @@
 """Multi-view stereo in torch (CPU): neighbour selection, coarse-to-fine plane-sweep stereo
 with windowed zero-normalised cross-correlation (ZNCC), per-pixel confidence.
 
+The pipeline uses :func:`select_neighbours` and the image helpers from here; its depth maps
+come from :mod:`.patchmatch` (slanted planes), which replaced :func:`plane_sweep_depth`
+(fronto-parallel; kept as a reference implementation).
+
 The stages, in the order the data flows:
 
 1. :func:`select_neighbours` ranks the other views of a reference view by the triangulation
-   angle they make at the scene (prefer 5-30 degrees), their viewing direction and whether
-   they see what the reference sees.
+   angles they make at what the reference sees (sparse points or a grid of its pixels at
+   a typical depth; prefer 5-30 degrees), their viewing direction and how much of it they
+   see.
 2. :func:`plane_sweep_depth` sweeps fronto-parallel planes, uniform in inverse depth, at the
    coarsest level of an image pyramid; each finer level searches a narrow band of inverse
    depths around the upsampled estimate of the level below (per-pixel hypotheses). The cost
@@ -56,40 +61,60 @@ class StereoSettings:
 
 # -- neighbour selection -----------------------------------------------------------------------
 def select_neighbours(cameras: list[Camera], depth_hint: np.ndarray, count: int,
-                      min_angle: float = 2.0, best_angle: float = 12.0) -> list[list[int]]:
+                      min_angle: float = 1.0, best_angle: float = 12.0,
+                      points: np.ndarray | None = None) -> list[list[int]]:
     """For each camera the indices of its ``count`` best source views.
 
-    ``depth_hint`` (N,) is a typical scene depth per view (median sparse-point depth, or a
-    fraction of the camera extent). The score of source j for reference i is a Gaussian of
-    the triangulation angle at the point ``c_i + depth_hint_i * forward_i`` (peak at
-    ``best_angle`` degrees, sigma 6 below and 18 above, zero under ``min_angle``), times the
-    cosine between viewing directions (zero when they differ by more than 75 degrees) and zero
-    when that point falls outside view j or behind it.
+    The score of source j for reference i is averaged over sample points of what view i
+    sees: the sparse points ``points`` (P, 3) that project into view i (up to 400 of them)
+    when there are at least 20, else a 5 x 5 grid of its pixels at ``depth_hint[i]`` (a
+    typical scene depth per view). A point counts when view j sees it (in front, inside the
+    image) with a Gaussian of its triangulation angle (peak at ``best_angle`` degrees, sigma
+    6 below and 18 above, zero under ``min_angle``); the mean is weighted by the cosine
+    between viewing directions (zero beyond 75 degrees). Sampling the whole view, not only
+    its centre, matters for a camera walking forward: there the centre has no parallax, but
+    the facades and the ground at the sides do, seen best from the views behind.
     """
     n = len(cameras)
     c = np.array([cam.center for cam in cameras])
     f = np.array([cam.forward for cam in cameras])
+    rng = np.random.default_rng(0)
     out: list[list[int]] = []
     for i in range(n):
-        p = c[i] + depth_hint[i] * f[i]
+        cam = cameras[i]
+        P = None
+        if points is not None and len(points) >= 20:
+            uv, z = cam.project(points)
+            ok = (z > 0) & cam.in_image(uv)
+            if ok.sum() >= 20:
+                P = points[ok]
+                if len(P) > 400:
+                    P = P[rng.choice(len(P), 400, replace=False)]
+        if P is None:
+            u = (np.linspace(0.1, 0.9, 5) * cam.width)
+            v = (np.linspace(0.1, 0.9, 5) * cam.height)
+            uv = np.stack(np.meshgrid(u, v), -1).reshape(-1, 2)
+            P = cam.unproject(uv, np.full(len(uv), float(depth_hint[i])))
+        a = P - c[i]
+        a /= np.linalg.norm(a, axis=1, keepdims=True) + 1e-12
         scores = np.zeros(n)
         for j in range(n):
             if j == i:
                 continue
-            a, b = p - c[i], p - c[j]
-            cosang = a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-12)
-            ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-            if ang < min_angle:
-                continue
-            sigma = 6.0 if ang < best_angle else 18.0
-            s = np.exp(-((ang - best_angle) ** 2) / (2 * sigma**2))
             cosf = float(f[i] @ f[j])
             if cosf < np.cos(np.radians(75)):
                 continue
-            uv, z = cameras[j].project(p[None])
-            if z[0] <= 0 or not cameras[j].in_image(uv)[0]:
-                s *= 0.1  # the hint point is not seen: keep as a last resort only
-            scores[j] = s * (0.5 + 0.5 * cosf)
+            uvj, zj = cameras[j].project(P)
+            vis = (zj > 0) & cameras[j].in_image(uvj)
+            if not vis.any():
+                continue
+            b = P - c[j]
+            b /= np.linalg.norm(b, axis=1, keepdims=True) + 1e-12
+            ang = np.degrees(np.arccos(np.clip((a * b).sum(1), -1, 1)))
+            sigma = np.where(ang < best_angle, 6.0, 18.0)
+            g = np.exp(-((ang - best_angle) ** 2) / (2 * sigma**2))
+            g = np.where((ang >= min_angle) & vis, g, 0.0)
+            scores[j] = float(g.mean()) * (0.5 + 0.5 * cosf)
         order = [j for j in np.argsort(-scores) if scores[j] > 0][:count]
         if not order:  # degenerate layouts: fall back to the nearest centres
             d = np.linalg.norm(c - c[i], axis=1)

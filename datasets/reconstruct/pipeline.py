@@ -1,7 +1,8 @@
 """The ``cpu`` reconstructor: input (scene or image folder) -> poses (kept or SfM, aligned)
--> per-view plane-sweep MVS -> geometric-consistency filtering -> TSDF fusion -> the
-scene's proxy with per-vertex confidence, and the per-view depth maps as the scene file
-``mvs``.
+-> per-view PatchMatch MVS with slanted planes (:mod:`.patchmatch`, numba; the views run
+side by side on the executor) -> geometric-consistency filtering -> TSDF fusion of all
+filtered maps -> the scene's proxy with per-vertex confidence, and the per-view depth maps
+as the scene file ``mvs``.
 
 The per-view maps (``mvs/VIEW.npz``): ``depth`` (h, w) float32 camera z, 0 where there is
 none; ``confidence`` (h, w) float32 in [0, 1] (0 where no depth); ``consistent_views``
@@ -42,9 +43,14 @@ from .fusion import (
     tsdf_mesh,
     vertex_confidence,
 )
-from .mvs import StereoSettings, grey_for_matching, plane_sweep_depth, resize, select_neighbours
+from .mvs import grey_for_matching, resize, select_neighbours
+from .patchmatch import PatchMatchSettings, patchmatch_depth
 
-VERSION = "0.1"
+VERSION = "0.2"
+CONSISTENCY_PX = 2.0
+"""Geometric consistency: largest forward-backward reprojection error (MVS pixels)."""
+CONSISTENCY_DEPTH = 0.03
+"""Geometric consistency: largest relative depth difference."""
 MVS_FILE = "mvs"
 
 
@@ -53,28 +59,29 @@ class Preset:
     """What ``--quality`` sets."""
 
     max_side: int
-    planes: int
-    refine_samples: int
+    iterations: int
     levels: int
     window: int
     sources: int
+    top_k: int
     min_consistent: int
     voxel_div: float
     max_features: int
-    top_k: int
+    reproj_px: float = CONSISTENCY_PX
+    rel_depth: float = CONSISTENCY_DEPTH
 
 
 PRESETS = {
-    "low": Preset(320, 64, 7, 2, 11, 4, 1, 150, 2048, 1),
-    "medium": Preset(640, 96, 9, 3, 9, 5, 2, 300, 4096, 2),
-    "high": Preset(1024, 128, 11, 3, 9, 6, 2, 500, 8192, 2),
+    "low": Preset(320, 2, 2, 7, 4, 2, 1, 150, 2048, 1.5, 0.02),
+    "medium": Preset(480, 2, 3, 9, 5, 3, 2, 300, 4096),
+    "high": Preset(1024, 4, 3, 11, 8, 4, 2, 500, 8192),
 }
 
 
 class ReconstructParams(Params):
     quality: Literal["low", "medium", "high"] = Field(
-        "medium", description="MVS resolution (longest side 320/640/1024), depth samples, "
-        "neighbours and voxel size (scene extent / 150, 300, 500)")
+        "medium", description="MVS resolution (longest side 256/480/1024), PatchMatch "
+        "iterations, window, neighbours and voxel size (scene extent / 150, 300, 500)")
     poses: Literal["auto", "keep", "sfm"] = Field(
         "auto", description="keep the scene's poses, or estimate them with SfM (aligned to "
         "the scene's frame when it has one); auto: keep for a scene, sfm for an image folder")
@@ -97,9 +104,8 @@ class _MvsTask:
     ref_cam: Camera
     src_cams: tuple[Camera, ...]
     depth_range: tuple[float, float]
-    settings: StereoSettings
+    settings: PatchMatchSettings
     out: Path
-    threads: int
 
 
 def _load_for_mvs(view: View, cam: Camera):
@@ -114,15 +120,15 @@ def _run_mvs(task: _MvsTask) -> dict[str, float]:
     """Depth + confidence of one view, written to ``task.out`` (npz with a colour image)."""
     import torch
 
-    torch.set_num_threads(task.threads)
+    torch.set_num_threads(1)  # only image resizing here; the views run side by side
     t0 = time.perf_counter()
     color = _load_for_mvs(task.ref, task.ref_cam)
     src = [grey_for_matching(_load_for_mvs(v, c))
            for v, c in zip(task.sources, task.src_cams, strict=True)]
-    with torch.no_grad():
-        res = plane_sweep_depth(task.ref_cam, grey_for_matching(color), list(task.src_cams),
-                                src, task.depth_range, task.settings)
-    np.savez(task.out, color=color.astype(np.float16), **res)
+    res = patchmatch_depth(task.ref_cam, grey_for_matching(color), list(task.src_cams), src,
+                           task.depth_range, task.settings)
+    np.savez(task.out, color=color.astype(np.float16), depth=res["depth"],
+             confidence=res["confidence"], normal=res["normal"].astype(np.float16))
     return {"seconds": time.perf_counter() - t0,
             "raw_coverage": float((res["depth"] > 0).mean())}
 
@@ -136,6 +142,8 @@ class _FilterTask:
     min_consistent: int
     out: Path
     view_id: str
+    reproj_px: float = 1.0
+    rel_depth: float = 0.015
 
 
 def _run_filter(task: _FilterTask) -> dict[str, float]:
@@ -146,7 +154,8 @@ def _run_filter(task: _FilterTask) -> dict[str, float]:
     for p in task.src_raw:
         with np.load(p) as z:
             deps.append(z["depth"])
-    count = consistent_views(task.ref_cam, depth, list(task.src_cams), deps)
+    count = consistent_views(task.ref_cam, depth, list(task.src_cams), deps,
+                             max_reproj_px=task.reproj_px, max_rel_depth=task.rel_depth)
     keep = count >= task.min_consistent
     depth = np.where(keep, depth, 0).astype(np.float32)
     conf = np.where(keep, conf, 0).astype(np.float32)
@@ -216,13 +225,13 @@ def load_depth_map(path: Path) -> tuple[Camera, np.ndarray, np.ndarray]:
 
 # -- the reconstructor ----------------------------------------------------------------------------
 class CpuReconstructor(Reconstructor):
-    """SfM with pycolmap (when there are no poses or --poses sfm), our plane-sweep multi-view
-    stereo in torch with ZNCC confidence and geometric-consistency filtering, TSDF fusion
+    """SfM with pycolmap (when there are no poses or --poses sfm), our PatchMatch multi-view
+    stereo (numba) with ZNCC confidence and geometric-consistency filtering, TSDF fusion
     with open3d's VoxelBlockGrid: the scene's proxy (with per-vertex confidence) and its
     per-view depth maps (scene file ``mvs``), all on the CPU."""
 
     name = "cpu"
-    summary = "SfM (pycolmap) + plane-sweep MVS (torch) + TSDF fusion (open3d), CPU only"
+    summary = "SfM (pycolmap) + PatchMatch MVS (numba) + TSDF fusion (open3d), CPU only"
     Params = ReconstructParams
 
     def reconstruct(self, path: Path, params: ReconstructParams, staging: Path,
@@ -261,23 +270,20 @@ class CpuReconstructor(Reconstructor):
             f = min(1.0, side / max(c.width, c.height))
             mvs_cams.append(c.scaled(f) if f < 1 else c)
         levels = max(1, min(preset.levels,
-                            1 + int(math.floor(math.log2(max(1.0, side / 80.0))))))
-        settings = StereoSettings(planes=preset.planes, max_planes=4 * preset.planes,
-                                  refine_samples=preset.refine_samples, top_k=preset.top_k,
-                                  levels=levels, window=preset.window)
+                            1 + int(math.floor(math.log2(max(1.0, side / 120.0))))))
+        settings = PatchMatchSettings(window=preset.window, top_k=preset.top_k,
+                                      iterations=preset.iterations, levels=levels,
+                                      seed=ctx.seed)
         ranges, hints = depth_ranges(cams, points)
-        ranked = select_neighbours(cams, hints, 2 * preset.sources)
+        ranked = select_neighbours(cams, hints, 2 * preset.sources, points=points)
         nbrs = [r[: preset.sources] for r in ranked]  # MVS sources; the filter uses all
-        workers = getattr(ctx.executor, "workers", 1) if ctx.executor.kind != "serial" else 1
-        # one torch thread per worker: torch's pool collapses when oversubscribed
-        tthreads = 1 if workers > 1 else ctx.threads
         raw_dir = ctx.scratch("mvs-raw")
         views = list(out.views)
         raws = [raw_dir / f"{i:05d}.npz" for i in range(len(views))]
         tasks = [_MvsTask(ref=views[i], sources=tuple(views[j] for j in nbrs[i]),
                           ref_cam=mvs_cams[i], src_cams=tuple(mvs_cams[j] for j in nbrs[i]),
-                          depth_range=ranges[i], settings=settings, out=raws[i],
-                          threads=tthreads) for i in range(len(views))]
+                          depth_range=ranges[i], settings=settings, out=raws[i])
+                 for i in range(len(views))]
         t0 = time.perf_counter()
         mvs_stats = ctx.map(_run_mvs, tasks, label="mvs depth maps")
         t_mvs = time.perf_counter() - t0
@@ -291,7 +297,8 @@ class CpuReconstructor(Reconstructor):
         ftasks = [_FilterTask(ref_raw=raws[i], ref_cam=mvs_cams[i],
                               src_raw=tuple(raws[j] for j in ranked[i]),
                               src_cams=tuple(mvs_cams[j] for j in ranked[i]),
-                              min_consistent=min_cons, out=finals[i], view_id=views[i].id)
+                              min_consistent=min_cons, out=finals[i], view_id=views[i].id,
+                              reproj_px=preset.reproj_px, rel_depth=preset.rel_depth)
                   for i in range(len(views))]
         t0 = time.perf_counter()
         fstats = ctx.map(_run_filter, ftasks, label="consistency filter")
