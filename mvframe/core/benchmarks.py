@@ -260,14 +260,18 @@ class StreamParams(Params):
     size: str = Field("1024x768", description="image size WxH")
 
 
+# The child reports VmHWM (peak RSS of its own address space, reset at exec), not
+# ru_maxrss, which on Linux carries over the parent's RSS at fork time.
 _STREAM_CHILD = """
-import sys, resource, time, numpy as np
+import sys, time, numpy as np
 from mvframe.core.scene import Scene
 s = Scene.load(sys.argv[1])
 t0 = time.perf_counter(); acc = np.zeros(3)
 for v in s.views:
     img = v.image(); m = v.mask("remove"); acc += img[m].sum(0) if m is not None else 0
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, time.perf_counter() - t0)
+secs = time.perf_counter() - t0
+hwm = [int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")][0]
+print(hwm / 1024.0, secs)
 """
 
 
