@@ -39,3 +39,36 @@ def test_sfm_registers_and_aligns_real_views(tmp_path):
     err = np.linalg.norm(s * src @ R.T + T - dst, axis=1)
     assert inl.sum() >= 5
     assert np.median(err) < 0.05 * ext
+
+
+def test_scene_without_poses_gets_sfm_poses(tmp_path):
+    """A scene imported without poses (RAW without --poses: placeholder cameras, metadata
+    needs_poses) is refused with --poses keep and gets SfM poses with auto."""
+    desk = REAL / "freiburg_desk"
+    if not desk.is_dir():
+        pytest.skip(f"{REAL} is absent")
+    from PIL import Image
+
+    import mvframe
+    from mvframe_datasets.reconstruct import RECONSTRUCTORS
+
+    names = sorted(p.name for p in (desk / "images").iterdir())[:6]
+    src = tmp_path / "src"
+    src.mkdir()
+    cams, paths = [], []
+    for i, n in enumerate(names):
+        Image.open(desk / "images" / n).convert("RGB").resize((320, 240)).save(src / n)
+        cams.append(mvframe.Camera(id=f"v{i}", width=320, height=240, fx=384, fy=384,
+                                   cx=160, cy=120))
+        paths.append(src / n)
+    s = mvframe.Scene.new(tmp_path / "st", cams, paths, metadata={"needs_poses": True})
+    s.save(tmp_path / "scene")
+    rec = RECONSTRUCTORS[0]
+    ctx = mvframe.RunContext(cache_dir=tmp_path / "cache")
+    with pytest.raises(mvframe.InputError, match="without camera poses"):
+        rec().reconstruct(tmp_path / "scene", rec.Params(poses="keep"), tmp_path / "a", ctx)
+    out = rec().reconstruct(tmp_path / "scene", rec.Params(quality="low", mvs_size=160),
+                            tmp_path / "b", ctx)
+    assert "needs_poses" not in out.metadata and len(out) >= 5
+    centres = np.array([c.center for c in out.cameras])
+    assert np.linalg.norm(centres - centres[0], axis=1).max() > 1e-3  # real, distinct poses

@@ -241,8 +241,13 @@ class CpuReconstructor(Reconstructor):
         preset = PRESETS[params.quality]
         scene, is_scene = self._open(path, ctx)
         poses = params.poses
+        # a scene imported without poses (RAW without --poses) carries placeholders
+        placeholder = bool(scene is not None and scene.metadata.get("needs_poses"))
         if poses == "auto":
-            poses = "keep" if is_scene else "sfm"
+            poses = "keep" if is_scene and not placeholder else "sfm"
+        if placeholder and poses == "keep":
+            raise InputError(f"{path}: the scene was imported without camera poses: use "
+                             "--poses sfm (or auto) to estimate them")
         if not is_scene and poses == "keep":
             raise InputError(f"{path}: an image folder has no poses to keep; use --poses sfm "
                              "(or auto)")
@@ -439,9 +444,11 @@ class CpuReconstructor(Reconstructor):
         img_dir = work / "images"
         names = stage_images(scene.views, img_dir)
         cams0 = scene.cameras
-        same = all(c.model_dump(include={"width", "height", "fx", "fy", "cx", "cy"})
-                   == cams0[0].model_dump(include={"width", "height", "fx", "fy", "cx", "cy"})
-                   for c in cams0)
+        placeholder = bool(scene.metadata.get("needs_poses"))
+        same = not placeholder and all(
+            c.model_dump(include={"width", "height", "fx", "fy", "cx", "cy"})
+            == cams0[0].model_dump(include={"width", "height", "fx", "fy", "cx", "cy"})
+            for c in cams0)
         res = run_sfm(img_dir, sorted(names), work / "colmap", threads=ctx.threads,
                       max_features=preset.max_features, max_image_size=1600,
                       matcher=params.matcher, intrinsics=cams0[0] if same else None,
@@ -449,10 +456,17 @@ class CpuReconstructor(Reconstructor):
         reg = [(names[n], c) for n, c in res.cameras.items()]
         ids = [vid for vid, _ in reg]
         src = np.array([c.center for _, c in reg])
-        dst = np.array([scene.view(vid).camera.center for vid in ids])
-        thr = 0.05 * max(camera_extent([scene.view(i).camera for i in ids]), 1e-9)
-        s, R, T, inl = robust_similarity(src, dst, thr, seed=ctx.seed)
+        if placeholder:  # nothing to align to: SfM's frame becomes the scene's
+            s, R, T, inl = 1.0, np.eye(3), np.zeros(3), np.ones(len(ids), bool)
+        else:
+            dst = np.array([scene.view(vid).camera.center for vid in ids])
+            thr = 0.05 * max(camera_extent([scene.view(i).camera for i in ids]), 1e-9)
+            s, R, T, inl = robust_similarity(src, dst, thr, seed=ctx.seed)
         out = scene.derive(staging)
+        if placeholder:
+            out.metadata.pop("needs_poses", None)
+            for vid in scene.view_ids:
+                out.set_view_metadata(vid, needs_poses=False)
         for vid, c in reg:
             old = scene.view(vid).camera
             new = transform_camera(c, s, R, T)
@@ -467,6 +481,10 @@ class CpuReconstructor(Reconstructor):
                         lighting=out.lighting, files=out.files, metadata=out.metadata,
                         history=out.history, staging=staging)
         pts = s * res.points @ R.T + T
+        if placeholder:
+            return out, pts, {"registered": res.registered, "total": res.total,
+                              "registered_ratio": res.registered / res.total,
+                              "aligned": False}
         resid = np.linalg.norm(s * src @ R.T + T - dst, axis=1)
         info = {"registered": res.registered, "total": res.total,
                 "registered_ratio": res.registered / res.total, "aligned": True,
