@@ -167,16 +167,26 @@ def import_cmd(ctx, path, out, fmt, overwrite):
     fmt = fmt or pm.detect_dataset(path)
     params = _extra_params("adapter", fmt, ctx.args, "import")
     adapter = pm.get("adapter", fmt)
+    scene = _write_new_scene(ctx, path, out, overwrite,
+                             lambda staging, rc: adapter.load(path, params, staging, rc))
+    click.echo(f"imported {len(scene)} views from {path} ({fmt}) into {out}", err=True)
+
+
+def _write_new_scene(ctx, path: Path, out: Path, overwrite: bool, make):
+    """Build a scene with ``make(staging, run_context)`` inside a temporary folder beside
+    ``out`` and move it into place whole (import and reconstruct)."""
     check_output_target(out, overwrite, inputs=(path,))
     rc = _ctx(ctx)
-    with atomic_directory(out, overwrite=overwrite) as tmp:
-        staging = tmp / ".staging"
-        rc.workdir = tmp / ".work"
-        scene = adapter.load(path, params, staging, rc)
-        scene.write_into(tmp, move_from=tmp)
-        shutil.rmtree(staging, ignore_errors=True)
-        shutil.rmtree(tmp / ".work", ignore_errors=True)
-    click.echo(f"imported {len(scene)} views from {path} ({fmt}) into {out}", err=True)
+    try:
+        with atomic_directory(out, overwrite=overwrite) as tmp:
+            rc.workdir = tmp / ".work"
+            scene = make(tmp / ".staging", rc)
+            scene.write_into(tmp, move_from=tmp)
+            shutil.rmtree(tmp / ".staging", ignore_errors=True)
+            shutil.rmtree(tmp / ".work", ignore_errors=True)
+    finally:
+        rc.close()
+    return scene
 
 
 @cli.command("export", cls=_LazyEpilogCommand, epilog_kind="exporter", epilog_what="--format",
@@ -215,15 +225,8 @@ def reconstruct_cmd(ctx, path, out, method, overwrite):
         raise InputError(f"{path}: not found")
     params = _extra_params("reconstructor", method, ctx.args, "reconstruct")
     rec = plugins().get("reconstructor", method)
-    check_output_target(out, overwrite, inputs=(path,))
-    rc = _ctx(ctx)
-    with atomic_directory(out, overwrite=overwrite) as tmp:
-        staging = tmp / ".staging"
-        rc.workdir = tmp / ".work"
-        scene = rec.reconstruct(path, params, staging, rc)
-        scene.write_into(tmp, move_from=tmp)
-        shutil.rmtree(staging, ignore_errors=True)
-        shutil.rmtree(tmp / ".work", ignore_errors=True)
+    scene = _write_new_scene(ctx, path, out, overwrite,
+                             lambda staging, rc: rec.reconstruct(path, params, staging, rc))
     click.echo(f"reconstructed {len(scene)} views into {out}", err=True)
 
 

@@ -8,25 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from mvframe import Camera, Proxy, Scene
-from mvframe.core.example import box_mesh, room_albedo, room_proxy
+from mvframe.core.example import box_mesh, render_room, room_proxy
 
 BOX = ((1.6, -2.999, 0.0), (2.6, -2.3, 0.9))
-
-
-def _render(proxy: Proxy, n_room_faces: int, cam: Camera) -> np.ndarray:
-    origin, d = cam.rays()
-    d = d.reshape(-1, 3)
-    hits = proxy.intersect(origin, d)
-    p = origin + d * np.where(hits.hit, hits.t, 0)[:, None]
-    light = np.array([0.5, -0.5, 2.9])
-    to_l = light - p
-    to_l /= np.linalg.norm(to_l, axis=1, keepdims=True) + 1e-12
-    shade = 0.35 + 0.65 * np.clip(np.einsum("ij,ij->i", hits.normal, to_l), 0, 1)
-    albedo = room_albedo(p, 0)
-    albedo[hits.face >= n_room_faces] = (0.6, 0.05, 0.04)
-    img = albedo * shade[:, None]
-    img[~hits.hit] = 0
-    return img.reshape(cam.height, cam.width, 3).astype(np.float32)
 
 
 def make_box_room(folder: Path, views: int = 8, width: int = 160, height: int = 120):
@@ -48,8 +32,8 @@ def make_box_room(folder: Path, views: int = 8, width: int = 160, height: int = 
     truth, masks = {}, {}
     nf = len(room.faces)
     for cam in cams:
-        scene.set_image(cam.id, _render(full, nf, cam), "srgb16")
-        truth[cam.id] = _render(room, nf, cam)
+        scene.set_image(cam.id, render_room(full, cam, 0, painted_from=nf), "srgb16")
+        truth[cam.id] = render_room(room, cam, 0)
         o, d = cam.rays()
         masks[cam.id] = (full.intersect(o, d.reshape(-1, 3)).face >= nf).reshape(height, width)
     scene.set_proxy(full)

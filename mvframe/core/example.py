@@ -72,9 +72,12 @@ def room_albedo(points: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.clip(out, 0.02, 1.0)
 
 
-def render_room(proxy: Proxy, camera: Camera, seed: int = 0) -> np.ndarray:
+def render_room(proxy: Proxy, camera: Camera, seed: int = 0,
+                painted_from: int | None = None,
+                paint: tuple[float, float, float] = (0.6, 0.05, 0.04)) -> np.ndarray:
     """Ground-truth image of the room: albedo times Lambertian shading from a ceiling light
-    plus ambient, view independent (so IBR can reproduce it)."""
+    plus ambient, view independent (so IBR can reproduce it). Faces from index
+    ``painted_from`` on (objects added after the room's) get the flat albedo ``paint``."""
     origin, d = camera.rays()
     d = d.reshape(-1, 3)
     hits = proxy.intersect(origin, d)
@@ -83,7 +86,10 @@ def render_room(proxy: Proxy, camera: Camera, seed: int = 0) -> np.ndarray:
     to_l = light - p
     to_l /= np.linalg.norm(to_l, axis=1, keepdims=True) + 1e-12
     shade = 0.35 + 0.65 * np.clip(np.einsum("ij,ij->i", hits.normal, to_l), 0, 1)
-    img = room_albedo(p, seed) * shade[:, None]
+    albedo = room_albedo(p, seed)
+    if painted_from is not None:
+        albedo[hits.face >= painted_from] = paint
+    img = albedo * shade[:, None]
     img[~hits.hit] = 0
     return img.reshape(camera.height, camera.width, 3).astype(np.float32)
 
