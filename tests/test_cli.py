@@ -220,3 +220,16 @@ def test_not_a_scene(tmp_path):
     (tmp_path / "scene.json").write_text("{not json")
     p = run_cli("info", tmp_path)
     assert_bad_input(p, "not valid JSON")
+
+
+def test_synth_bad_input(tmp_path):
+    out = tmp_path / "o"
+    p = run_cli("synth", "outdoor", "--size", "0x0", "--out", out)
+    assert_bad_input(p, "--size", out=out)
+    p = run_cli("synth", "outdoor", "--views", "1", "--out", out)
+    assert_bad_input(p, "--views", "at least 2", out=out)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    p = run_cli("synth", "outdoor", "--views", "2", "--size", "32x24", "--out",
+                blocker / "scene")
+    assert_bad_input(p, "cannot write the output there")
