@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mvframe import Camera, InputError, RunContext, Scene, imageio
+from mvframe import Camera, InputError, RunContext, Scene, geometry, imageio
 
 from .distortion import Distorted, check_supported, output_path, undistort_file
 
@@ -162,9 +162,4 @@ def is_rotation(R: np.ndarray, tol: float = 1e-5) -> bool:
 
 def orthonormalize(R: np.ndarray) -> np.ndarray:
     """The nearest rotation (SVD), to remove float noise from parsed matrices."""
-    U, _, Vt = np.linalg.svd(R)
-    M = U @ Vt
-    if np.linalg.det(M) < 0:
-        U[:, -1] *= -1
-        M = U @ Vt
-    return M
+    return geometry.nearest_rotation(R)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mvframe import Camera, InputError
+from mvframe import Camera, InputError, geometry
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 
@@ -117,7 +117,7 @@ def run_sfm(image_dir: Path, names: list[str], workdir: Path, *, threads: int,
             fx = fy = p[0]
             cx, cy = p[1], p[2]
         cams[image.name] = Camera(id=Path(image.name).stem, width=cam.width, height=cam.height,
-                                  fx=fx, fy=fy, cx=cx, cy=cy, R=_orthonormal(R), t=t)
+                                  fx=fx, fy=fy, cx=cx, cy=cy, R=geometry.nearest_rotation(R), t=t)
     if len(cams) < 2:
         raise InputError(_no_registration_message(len(cams), len(names)))
     pts = [p for p in rec.points3D.values()]
@@ -126,14 +126,6 @@ def run_sfm(image_dir: Path, names: list[str], workdir: Path, *, threads: int,
     return SfmResult(cameras=cams, points=xyz, colors=rgb, total=len(names),
                      reconstruction=rec)
 
-
-def _orthonormal(R: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(R)
-    Q = u @ vt
-    if np.linalg.det(Q) < 0:
-        u[:, -1] *= -1
-        Q = u @ vt
-    return Q
 
 
 def write_colmap_project(result: SfmResult, image_dir: Path, folder: Path) -> Path:
@@ -197,7 +189,7 @@ def transform_camera(cam: Camera, s: float, R: np.ndarray, T: np.ndarray) -> Cam
     """The camera after the world moves by ``X' = s R X + T``."""
     Rn = cam.R @ R.T
     tn = s * cam.t - Rn @ T
-    return cam.with_pose(_orthonormal(Rn), tn)
+    return cam.with_pose(geometry.nearest_rotation(Rn), tn)
 
 
 def stage_images(views, folder: Path) -> dict[str, str]:

@@ -20,6 +20,18 @@ def _check(name: str, a: np.ndarray, shape: tuple[int | None, ...]) -> None:
         raise ValueError(f"{name}: expected shape {want}, got {tuple(a.shape)}")
 
 
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation (3, 3) nearest to a 3x3 matrix (SVD), e.g. to remove float noise from a
+    parsed or estimated rotation."""
+    _check("R", np.asarray(R), (3, 3))
+    U, _, Vt = np.linalg.svd(R)
+    M = U @ Vt
+    if np.linalg.det(M) < 0:
+        U[:, -1] *= -1
+        M = U @ Vt
+    return M
+
+
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """Pinhole matrix K, (3, 3) float64."""
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
