@@ -114,7 +114,7 @@ class Inpaint(mvframe.Editor):
                                      default=1e-3))
             groups = group_regions(regions, cell)
             set_extents(groups, planes)
-            results = [inpaint_group(g, planes, scene, views, settings) for g in groups]
+            results = [inpaint_group(g, planes, views, settings) for g in groups]
             stats["groups"] += len(groups)
             for vid in vids:
                 stats["membrane_pixels"] += self._write_back(scene, out, vid, views[vid],
@@ -155,7 +155,7 @@ class Inpaint(mvframe.Editor):
         # source pixels vote for the closest plane within tol = alpha (planes merged by
         # eq. 3.1 gather surfaces up to alpha apart, e.g. facades with different setbacks)
         plane = assign_view(planes, lines, v.camera, depth, target, tol).plane
-        return ViewData(v.camera, depth, target, plane)
+        return ViewData(v.camera, depth, target, plane, view=v)
 
     def _write_back(self, scene, out, vid, vd: ViewData, planes: list[Plane],
                     results: list[GroupResult]) -> int:
@@ -165,7 +165,7 @@ class Inpaint(mvframe.Editor):
         if not vd.target.any():
             return 0
         cam = vd.camera
-        image = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
+        image = vd.srgb()
         filled = np.zeros(vd.target.shape, bool)
         synth = np.zeros(vd.target.shape, bool)
         new = image.copy()

@@ -57,12 +57,24 @@ class Group:
 
 @dataclass
 class ViewData:
-    """What extents need of a view: camera, proxy depth (0: empty), target mask, planes."""
+    """What the stages need of a view in the cluster being inpainted: camera, proxy depth
+    (0: empty), target mask, plane labels, and the image in sRGB encoding, decoded on first
+    use and kept for the cluster (every group and level samples it; clusters bound how
+    many views are held)."""
 
     camera: mvframe.Camera
     depth: np.ndarray
     target: np.ndarray
     plane: np.ndarray
+    view: mvframe.View | None = None
+    _srgb: np.ndarray | None = field(default=None, repr=False)
+
+    def srgb(self) -> np.ndarray:
+        """The view's image, sRGB-encoded (H, W, 3) float32."""
+        if self._srgb is None:
+            assert self.view is not None
+            self._srgb = mvframe.imageio.linear_to_srgb(self.view.image())
+        return self._srgb
 
 
 def reprojectable(X: np.ndarray, here: str, views: dict[str, ViewData],

@@ -81,8 +81,8 @@ def _with_margin(box, group: Group):
     return lo, hi
 
 
-def sample_sources(grid: RectifiedGrid, scene: mvframe.Scene, views: dict[str, ViewData],
-                   settings: Settings, plane_index: int):
+def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Settings,
+                   plane_index: int):
     """Candidate source colours (L, h, w, 3) (sRGB encoding), costs D_p (L, h, w) of eq.
     3.8 (inf where a view cannot provide the pixel) and inverse areas (L, h, w).
 
@@ -92,7 +92,7 @@ def sample_sources(grid: RectifiedGrid, scene: mvframe.Scene, views: dict[str, V
     h, w = grid.height, grid.width
     colours, costs, areas = [], [], []
     X = grid.world(grid.pixel_centres())
-    for vid, vd in views.items():
+    for vd in views.values():
         cam = vd.camera
         uv, z = cam.project(X)
         inside = (z > 0) & cam.in_image(uv)
@@ -113,7 +113,7 @@ def sample_sources(grid: RectifiedGrid, scene: mvframe.Scene, views: dict[str, V
         rows, cols = np.nonzero(ok)
         pts = np.stack([cols + 0.5, rows + 0.5], -1).astype(np.float64)
         coords, jac = resampling.homography_points(H, pts)
-        img = mvframe.imageio.linear_to_srgb(scene.view(vid).image())
+        img = vd.srgb()
         vals, inv = resampling.ewa_sample(img, coords[:, None], jac[:, None], mask=~vd.target)
         vals, inv = vals[:, 0], inv[:, 0]
         good = np.isfinite(vals).all(-1)
@@ -157,8 +157,8 @@ def target_resolution(grid: RectifiedGrid, views: dict[str, ViewData]) -> np.nda
     return best
 
 
-def inpaint_group(group: Group, planes: list[Plane], scene: mvframe.Scene,
-                  views: dict[str, ViewData], settings: Settings) -> GroupResult:
+def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
+                  settings: Settings) -> GroupResult:
     """Inpaint one group's rectified image, cascade level by level, coarse to fine."""
     plane = planes[group.plane]
     ge = group.global_extent
@@ -174,7 +174,7 @@ def inpaint_group(group: Group, planes: list[Plane], scene: mvframe.Scene,
             continue
         lo, hi = _with_margin(box, group)
         grid = RectifiedGrid.covering(plane, lo, hi, finest * 2**level)
-        colours, costs, areas = sample_sources(grid, scene, views, settings, group.plane)
+        colours, costs, areas = sample_sources(grid, views, settings, group.plane)
         h, w = grid.height, grid.width
         if len(costs):
             labels = labelling.label_sources(costs, colours)
