@@ -126,3 +126,18 @@ def test_hook_names_are_declared_once():
         "mvframe_benchmarks", "mvframe_synthesizers", "mvframe_reconstructors",
         "mvframe_detect_dataset"}
     assert sys.modules["mvframe.core.hookspecs"] is hookspecs
+
+
+def test_registering_the_plugins_imports_no_heavy_library():
+    """Every command starts by collecting every plugin's components: that must not import
+    torch, open3d or mitsuba (about 1.5 s for torch alone); they load when a component runs."""
+    import subprocess
+
+    code = ("import sys; from mvframe.core.plugins import PluginManager; "
+            "pm = PluginManager.load(); entries = pm.all(); "
+            "bad = [e for e in entries if e.status != 'ok']; assert not bad, bad; "
+            "print(len(entries), *sorted(m for m in ('torch', 'open3d', 'mitsuba', 'kornia') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert int(out[0]) >= 10 and out[1:] == []

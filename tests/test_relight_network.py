@@ -14,6 +14,7 @@ from mvframe_sun_relight import data as D
 from mvframe_sun_relight import losses as L
 from mvframe_sun_relight import network as N
 from mvframe_sun_relight import train as T
+from mvframe_sun_relight import training as TR
 
 C_ILL = 13
 
@@ -403,12 +404,12 @@ def test_trainer_resume_continues_from_saved_step(tmp_path, monkeypatch):
     # 2 steps, then resume to 4 from the checkpoint
     b_out = tmp_path / "b.safetensors"
     b1 = tr.train(_params(b_out, max_steps=2, resume=False), ctx)
-    assert b1["steps"] == 2 and T.checkpoint_path(b_out).is_file()
-    _, dec = T.load_checkpoint(T.checkpoint_path(b_out))
+    assert b1["steps"] == 2 and TR.checkpoint_path(b_out).is_file()
+    _, dec = TR.load_checkpoint(TR.checkpoint_path(b_out))
     assert dec["info"]["step"] == 2
     b2 = tr.train(_params(b_out, max_steps=4), ctx)
     assert b2["steps"] == 4 and b2["resumed_from"] == 2
-    steps = [json.loads(x)["step"] for x in T.log_path(b_out).read_text().splitlines()]
+    steps = [json.loads(x)["step"] for x in TR.log_path(b_out).read_text().splitlines()]
     assert steps == [1, 2, 3, 4]
     # model, Adam and RNG states all restored: the same weights as the straight run
     ma, meta_a = N.load_weights(tmp_path / "a.safetensors")

@@ -43,7 +43,6 @@ from .fusion import (
     tsdf_mesh,
     vertex_confidence,
 )
-from .mvs import grey_for_matching, resize, select_neighbours
 from .patchmatch import PatchMatchSettings, patchmatch_depth
 
 VERSION = "0.2"
@@ -111,6 +110,8 @@ class _MvsTask:
 def _load_for_mvs(view: View, cam: Camera):
     import torch
 
+    from .mvs import resize  # torch: imported when reconstructing, not at registration
+
     img = torch.from_numpy(view.image()).permute(2, 0, 1).float()
     img = resize(img, cam.height, cam.width).permute(1, 2, 0).numpy()
     return img
@@ -119,6 +120,8 @@ def _load_for_mvs(view: View, cam: Camera):
 def _run_mvs(task: _MvsTask) -> dict[str, float]:
     """Depth + confidence of one view, written to ``task.out`` (npz with a colour image)."""
     import torch
+
+    from .mvs import grey_for_matching
 
     torch.set_num_threads(1)  # only image resizing here; the views run side by side
     t0 = time.perf_counter()
@@ -280,6 +283,8 @@ class CpuReconstructor(Reconstructor):
                                       iterations=preset.iterations, levels=levels,
                                       seed=ctx.seed)
         ranges, hints = depth_ranges(cams, points)
+        from .mvs import select_neighbours
+
         ranked = select_neighbours(cams, hints, 2 * preset.sources, points=points)
         nbrs = [r[: preset.sources] for r in ranked]  # MVS sources; the filter uses all
         raw_dir = ctx.scratch("mvs-raw")

@@ -5,6 +5,7 @@ the baselines ``identity`` (the input unchanged) and ``proxy_shadows``."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,6 @@ import mvframe
 from .buffers import apply_proxy_shadows, relight_inputs
 from .editor import SHIPPED_WEIGHTS
 from .estimate import estimate_source_sun
-from .network import load_weights, predict
 from .sun import angle_between_deg
 
 #: the five Table 4.1 entries, each a weights file in this folder (same training budget)
@@ -30,6 +30,11 @@ class RelightBenchParams(mvframe.Params):
     views: int = Field(4, ge=1, description="views evaluated per target sun")
     weights_dir: str | None = Field(None, description="folder with full.safetensors, "
                                     "no_refinement.safetensors, ... (default: the plugin's)")
+
+
+def _display(linear: np.ndarray) -> np.ndarray:
+    """What a viewer shows: sRGB-encoded, clipped to [0, 1] (the metrics' space)."""
+    return mvframe.imageio.linear_to_srgb(np.clip(linear, 0.0, 1.0))
 
 
 def _layer(gt: Path, layer: str, vid: str) -> np.ndarray:
@@ -56,6 +61,8 @@ class RelightBenchmark(mvframe.Benchmark):
         if not scene.has_proxy:
             raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
                                            "reconstruct` on it first")
+        from .network import load_weights, predict  # torch: on use
+
         src = np.asarray(suns[0]["direction"], float)
         targets = suns[1 : 1 + params.targets]
         views = scene.views[:: max(1, len(scene) // params.views)][: params.views]
@@ -64,38 +71,54 @@ class RelightBenchmark(mvframe.Benchmark):
         models["shipped"] = SHIPPED_WEIGHTS
         loaded = {k: load_weights(p)[0] for k, p in models.items() if p.is_file()}
         missing = sorted(set(models) - set(loaded))
+        # buffers are timed from an empty cache, as a first relight of the scene pays them
+        bctx = dataclasses.replace(ctx, cache_dir=ctx.scratch("relight-bench-cache"))
         sums: dict[str, dict[str, list[float]]] = {}
-        timing: dict[str, float] = {}
+        t_net: dict[str, float] = {}
+        t_buf = 0.0
+        t_grey = 0.0
         for t in targets:
             tgt = np.asarray(t["direction"], float)
             for v in views:
                 truth = _layer(gt, t["name"], v.id) + _layer(gt, "sky_00", v.id)
                 t0 = time.perf_counter()
-                inputs = relight_inputs(scene, v, src, tgt, ctx)
-                t_buf = time.perf_counter() - t0
+                inputs = relight_inputs(scene, v, src, tgt, bctx)
+                t_buf += time.perf_counter() - t0
                 outs = {"identity": inputs["image"],
                         "proxy_shadows": apply_proxy_shadows(inputs["image"],
                                                              inputs["shadow_src"],
                                                              inputs["shadow_tgt"],
                                                              valid=inputs["valid"] > 0)}
+                grey_inputs = None
                 for k, model in loaded.items():
-                    grey = model.config.grey_shadows
-                    inp = relight_inputs(scene, v, src, tgt, ctx, grey_shadows=True) if grey \
-                        else inputs
+                    inp = inputs
+                    if model.config.grey_shadows:
+                        if grey_inputs is None:
+                            t0 = time.perf_counter()
+                            grey_inputs = relight_inputs(scene, v, src, tgt, bctx,
+                                                         grey_shadows=True)
+                            t_grey += time.perf_counter() - t0
+                        inp = grey_inputs
                     t0 = time.perf_counter()
                     outs[k] = predict(model, inp)["output"]
-                    timing[k] = timing.get(k, 0.0) + time.perf_counter() - t0 + t_buf
+                    t_net[k] = t_net.get(k, 0.0) + time.perf_counter() - t0
+                ref = _display(truth)
                 for k, img in outs.items():
-                    m = mvframe.metrics.image_metrics(img, truth)
+                    m = mvframe.metrics.image_metrics(_display(img), ref)
                     for key, val in m.items():
                         sums.setdefault(k, {}).setdefault(key, []).append(val)
         n = len(targets) * len(views)
         results = {k: {key: float(np.mean(vals)) for key, vals in d.items()}
                    for k, d in sums.items()}
-        for k, secs in timing.items():
-            results[k]["seconds_per_view"] = secs / n
+        for k, secs in t_net.items():
+            buf = t_grey if loaded[k].config.grey_shadows else t_buf
+            results[k]["buffers_seconds_per_view"] = buf / n
+            results[k]["network_seconds_per_view"] = secs / n
+            results[k]["seconds_per_view"] = (buf + secs) / n
         ours = "full" if "full" in results else ("shipped" if "shipped" in results else None)
+        t0 = time.perf_counter()
         est = estimate_source_sun(scene, ctx)
+        t_est = time.perf_counter() - t0
         err = angle_between_deg(est.direction, src)
         for k in results:
             if k not in ("identity", "proxy_shadows"):
@@ -103,7 +126,9 @@ class RelightBenchmark(mvframe.Benchmark):
         size = f"{views[0].camera.width}x{views[0].camera.height}"
         out = {"scene": str(scene_path), "ours": ours, "results": results,
                "views": [v.id for v in views], "targets": [t["name"] for t in targets],
-               "image_size": size}
+               "image_size": size, "metric_space": "sRGB-encoded, clipped to [0, 1]",
+               "source_sun_auto_seconds": t_est,
+               "weights": {k: str(p) for k, p in models.items() if k in loaded}}
         if missing:
             out["missing_weights"] = missing
         return out

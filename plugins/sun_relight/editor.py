@@ -13,7 +13,6 @@ import mvframe
 
 from .buffers import relight_inputs
 from .estimate import estimate_source_sun
-from .network import load_weights, predict
 from .sun import (
     az_el_from_direction,
     check_above_horizon,
@@ -78,6 +77,8 @@ def _weights(params: RelightParams) -> Path:
 
 def relight_view(scene, view, source, target, cloudiness, model, ctx, image=None):
     """The relit linear image (H, W, 3) of one view (or of ``image`` seen from it)."""
+    from .network import predict
+
     inputs = relight_inputs(scene, view, source, target, ctx, image=image,
                             grey_shadows=model.config.grey_shadows)
     return predict(model, inputs, cloudiness=cloudiness)["output"]
@@ -117,6 +118,8 @@ class Relight(mvframe.Editor):
         frame = sun_frame(scene)
         target = sun_from_text(frame, params.sun, "--sun")
         source = _source_sun(scene, params, ctx)
+        from .network import load_weights  # torch: imported on use, not at registration
+
         model, meta = load_weights(_weights(params))
         out = ctx.derive(scene, self.name)
         views = [v for v in scene.views if params.view in (None, v.id)]
