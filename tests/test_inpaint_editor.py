@@ -31,7 +31,7 @@ def test_inpaint_removes_the_box(box_room, tmp_path):
     assert tree_hash(path) == before
     src, res = Scene.load(path), Scene.load(out)
     assert [h.editor for h in res.history] == ["inpaint"]
-    gains = []
+    gains, rep_l1 = [], []
     for v in src.views:
         m = masks[v.id]
         if m.sum() < 50:
@@ -46,10 +46,15 @@ def test_inpaint_removes_the_box(box_room, tmp_path):
         syn = res.view(v.id).mask("inpainted_synthesised")
         rep = res.view(v.id).mask("inpainted_reprojected")
         assert not (syn & rep).any() and np.array_equal(syn | rep, filled)
+        # pixels whose wall point another view sees are that view's colour (3.4.4): the
+        # truth up to resampling
+        if (rep & m).sum() > 20:
+            rep_l1.append(metrics.l1(res.view(v.id).image(), truth[v.id], rep & m))
         # outside the selection the image is untouched (up to 16-bit rounding)
         far = ~filled
         np.testing.assert_allclose(res.view(v.id).image()[far], v.image()[far], atol=2e-3)
     assert gains and min(gains) > 2.0  # measured 3-4x lower L1 in the removed region
+    assert len(rep_l1) >= 3 and max(rep_l1) < 0.05, rep_l1
     # the inpainted proxy no longer contains the box: its depth there is the wall's
     ctx = RunContext(cache_dir=tmp_path / "c")
     del ctx

@@ -17,6 +17,7 @@ import mvframe
 from . import patchmatch
 from .editor import Inpaint, InpaintParams
 from .proxyfill import clean_proxy
+from .reproject import Source, cleaned_depth, reproject_fill
 from .selection import dilate, layer_masks
 
 
@@ -58,55 +59,23 @@ def _patchmatch(image: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
 
 def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.ndarray]:
     """Target pixels filled from the nearest other view that sees their cleaned-proxy point
-    outside its own target; what no view sees is filled by Telea."""
+    outside its own target (the editor's reprojection step alone); what no view sees is
+    filled by Telea."""
     out = {}
-    cams = {v.id: v.camera for v in scene.views}
-    centres = {k: c.center for k, c in cams.items()}
-    depth = {v.id: np.where(np.isfinite(d := proxy.render_depth(v.camera)), d, 0)
-             for v in scene.views}
-    for v in scene.views:
+    sources = [Source(v.id, v.camera, cleaned_depth(proxy, v.camera), masks.get(v.id),
+                      v.image) for v in scene.views]
+    for v, me in zip(scene.views, sources, strict=True):
         m = masks.get(v.id)
         img = v.image()
         if m is None or not m.any():
             out[v.id] = img
             continue
+        vals, ok = reproject_fill(v.camera, m, me.depth, [s for s in sources if s is not me])
         rows, cols = np.nonzero(m)
-        d = depth[v.id][rows, cols]
-        has = d > 0
-        X = v.camera.unproject(np.stack([cols + 0.5, rows + 0.5], -1)[has], d[has])
         fill = img.copy()
-        done = np.zeros(len(rows), bool)
-        idx_has = np.flatnonzero(has)
-        order = sorted((k for k in cams if k != v.id),
-                       key=lambda k: np.linalg.norm(centres[k] - centres[v.id]))
-        todo = np.ones(len(idx_has), bool)
-        for k in order:
-            if not todo.any():
-                break
-            cam = cams[k]
-            uv, z = cam.project(X[todo])
-            inside = (z > 0) & cam.in_image(uv)
-            sub = np.flatnonzero(todo)[inside]
-            if not len(sub):
-                continue
-            uv = uv[inside]
-            z = z[inside]
-            c = uv[:, 0].astype(int)
-            r = uv[:, 1].astype(int)
-            mk = masks.get(k)
-            ok = np.abs(depth[k][r, c] - z) < 0.02 * z
-            if mk is not None:
-                ok &= ~mk[r, c]
-            if not ok.any():
-                continue
-            src = scene.view(k).image()
-            vals = mvframe.geometry.bilinear_sample(src, uv[ok])
-            tgt = idx_has[sub[ok]]
-            fill[rows[tgt], cols[tgt]] = vals
-            done[tgt] = True
-            todo[sub[ok]] = False
+        fill[rows[ok], cols[ok]] = vals[ok]
         rest = np.zeros_like(m)
-        rest[rows[~done], cols[~done]] = True
+        rest[rows[~ok], cols[~ok]] = True
         if rest.any():
             fill = np.where(rest[..., None], _telea(fill, rest), fill)
         out[v.id] = fill

@@ -18,6 +18,7 @@ from .planes import Plane, estimate_planes
 from .proxyfill import clean_proxy, fill_holes
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
+from .reproject import Source, cleaned_depth, reproject_fill
 
 
 class InpaintParams(mvframe.Params):
@@ -98,11 +99,13 @@ class Inpaint(mvframe.Editor):
         settings = self._settings(scene, params)
         near = settings.alpha
         lines = intersection_lines(planes, near=near)
+        cleaned = clean_proxy(scene, masks, ctx)
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
         stats = {"planes": len(planes), "lines": len(lines), "clusters": len(order),
-                 "groups": 0, "membrane_pixels": 0}
+                 "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
+                 "membrane_pixels": 0}
         for members in order:
             vids = [scene.views[i].id for i in members]
             views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines,
@@ -116,12 +119,16 @@ class Inpaint(mvframe.Editor):
             set_extents(groups, planes)
             results = [inpaint_group(g, planes, views, settings) for g in groups]
             stats["groups"] += len(groups)
+            sources = {vid: Source(vid, vd.camera, cleaned_depth(cleaned, vd.camera),
+                                   vd.target if vd.target.any() else None, vd.srgb)
+                       for vid, vd in views.items()}
             for vid in vids:
-                stats["membrane_pixels"] += self._write_back(scene, out, vid, views[vid],
-                                                             planes, results + done)
+                counts = self._write_back(out, vid, views[vid], planes, results + done,
+                                          sources)
+                for k, n in counts.items():
+                    stats[k] = stats.get(k, 0) + n
             done += results
-        proxy = clean_proxy(scene, masks, ctx)
-        proxy = fill_holes(proxy, planes, done)
+        proxy = fill_holes(cleaned, planes, done)
         out.set_proxy(proxy)
         stats["seconds"] = round(time.perf_counter() - t0, 2)
         out.metadata.setdefault("inpaint", {}).update(stats)
@@ -157,13 +164,14 @@ class Inpaint(mvframe.Editor):
         plane = assign_view(planes, lines, v.camera, depth, target, tol).plane
         return ViewData(v.camera, depth, target, plane, view=v)
 
-    def _write_back(self, scene, out, vid, vd: ViewData, planes: list[Plane],
-                    results: list[GroupResult]) -> int:
-        """Sample the rectified results into the view's target pixels (3.4.4), Poisson
-        blend them with their surroundings, and record which were synthesised. Returns
-        the number of pixels no rectified image covered (membrane-filled)."""
+    def _write_back(self, out, vid, vd: ViewData, planes: list[Plane],
+                    results: list[GroupResult], sources: dict[str, Source]) -> dict[str, int]:
+        """Fill the view's target pixels (3.4.4): first from the other views that see their
+        cleaned-proxy point (reproject.py), then the rest from the rectified results;
+        Poisson blend with the surroundings, record which were synthesised. Returns the
+        pixel counts of each kind (reprojected, plane, membrane)."""
         if not vd.target.any():
-            return 0
+            return {}
         cam = vd.camera
         image = vd.srgb()
         filled = np.zeros(vd.target.shape, bool)
@@ -171,6 +179,12 @@ class Inpaint(mvframe.Editor):
         new = image.copy()
         rows, cols = np.nonzero(vd.target)
         uv = np.stack([cols + 0.5, rows + 0.5], -1)
+        vals, ok = reproject_fill(cam, vd.target, sources[vid].depth,
+                                  [s for k, s in sources.items() if k != vid])
+        new[rows[ok], cols[ok]] = vals[ok]
+        filled[rows[ok], cols[ok]] = True
+        reproj = filled.copy()
+        n_reproj = int(ok.sum())
         for res in results:
             on = (vd.plane[rows, cols] == res.plane) & ~filled[rows, cols]
             if not on.any():
@@ -211,8 +225,13 @@ class Inpaint(mvframe.Editor):
                 new[rows[s], cols[s]] = vals[okv]
                 filled[rows[s], cols[s]] = True
                 synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]
-        if filled.any():
-            new = poisson.blend_into(image, new, filled)
+        planar = filled & ~reproj
+        if planar.any():
+            # the reprojected pixels are the background itself: they join the boundary the
+            # synthesised ones are blended into
+            base = image.copy()
+            base[reproj] = new[reproj]
+            new = poisson.blend_into(base, new, planar)
         membrane = 0
         rest = vd.target & ~filled
         if rest.any():
@@ -222,8 +241,10 @@ class Inpaint(mvframe.Editor):
             filled |= rest
             synth |= rest
             membrane = int(rest.sum())
+        plane_px = int(vd.target.sum()) - n_reproj - membrane
         out.set_image(vid, mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)))
         out.set_mask(vid, "inpainted", filled)
         out.set_mask(vid, "inpainted_synthesised", synth & filled)
         out.set_mask(vid, "inpainted_reprojected", filled & ~synth)
-        return membrane
+        return {"reprojected_pixels": n_reproj, "plane_pixels": plane_px,
+                "membrane_pixels": membrane}
