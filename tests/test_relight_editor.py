@@ -61,3 +61,54 @@ def test_no_source_sun(room, tmp_path):
     w.write_bytes(b"x")
     bad(run_cli("chain", room, "relight", "--sun", "120,30", "--weights", w, "--out", out),
         "no sun direction", "--source-sun", out=out)
+
+
+def test_relight_every_view_with_the_shipped_weights(sunny_room, tmp_path):
+    """The editor through the CLI: every view relit (changed, finite, same size), the new
+    sun recorded; the same command gives the same images again (weights only, eval mode)."""
+    import numpy as np
+
+    import mvframe
+
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        p = run_cli("--threads", "1", "chain", sunny_room, "relight", "--sun", "200,40",
+                    "--out", out)
+        assert p.returncode == 0, p.stderr
+        outs.append(mvframe.Scene.load(out))
+    src = mvframe.Scene.load(sunny_room)
+    a, b = outs
+    assert a.view_ids == src.view_ids
+    for v in src.views:
+        ia, ib, i0 = a.view(v.id).image(), b.view(v.id).image(), v.image()
+        assert ia.shape == i0.shape and np.isfinite(ia).all()
+        assert np.abs(ia - i0).mean() > 1e-3  # relit, not copied
+        assert np.array_equal(ia, ib)
+    frame_az_el = a.metadata["relight"]["target_sun_az_el"]
+    assert frame_az_el == [200.0, 40.0]
+    assert not np.allclose(a.lighting.sun.direction, src.lighting.sun.direction)
+    assert a.history[-1].editor == "relight"
+
+
+def test_render_relit_novel_view(sunny_room, tmp_path):
+    """`render --renderer relight`: a novel view rendered by ULR, then relit at its camera:
+    the same size as ULR's frame, different from it, and the coverage mask kept."""
+    import numpy as np
+
+    import mvframe
+
+    ulr, rel = tmp_path / "ulr", tmp_path / "rel"
+    view = mvframe.Scene.load(sunny_room).view_ids[3]
+    p = run_cli("--threads", "1", "render", sunny_room, "--view", view, "--exclude-input",
+                "--out", ulr)
+    assert p.returncode == 0, p.stderr
+    p = run_cli("--threads", "1", "render", sunny_room, "--renderer", "relight", "--view",
+                view, "--exclude-input", "--out", rel, "--sun", "200,40")
+    assert p.returncode == 0, p.stderr
+    a = mvframe.imageio.read_image(ulr / f"{view}.png", "srgb8")
+    b = mvframe.imageio.read_image(rel / f"{view}.png", "srgb8")
+    assert a.shape == b.shape and np.abs(a - b).mean() > 1e-3
+    assert (rel / f"{view}.coverage.png").is_file()
+    bad(run_cli("render", sunny_room, "--renderer", "relight", "--view", view, "--out",
+                tmp_path / "x", "--sun", "200,-3"), "below the horizon", out=tmp_path / "x")

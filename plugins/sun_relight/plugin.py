@@ -1,4 +1,5 @@
-"""Registers the sun_relight editor, buffer generators and trainer with mvframe."""
+"""Registers the sun_relight editor, renderer, buffer generators, trainer and benchmark with
+mvframe."""
 
 from __future__ import annotations
 
@@ -10,6 +11,13 @@ def mvframe_editors():
     from .editor import Relight
 
     return [Relight]
+
+
+@hookimpl
+def mvframe_renderers():
+    from .render import RelightRenderer
+
+    return [RelightRenderer]
 
 
 @hookimpl
