@@ -152,7 +152,9 @@ def target_resolution(grid: RectifiedGrid, views: dict[str, ViewData]) -> np.nda
         if not tgt.any():
             continue
         _, jac = resampling.homography_coords(grid.homography_to(cam), (h, w))
-        inv_area = 1.0 / np.maximum(np.abs(np.linalg.det(jac)), 1e-12)
+        with np.errstate(invalid="ignore"):  # NaN behind the camera, outside ``tgt``
+            det = np.abs(np.linalg.det(jac))
+        inv_area = 1.0 / np.maximum(np.nan_to_num(det, nan=0.0), 1e-12)
         best = np.where(tgt, np.minimum(best, inv_area), best)
     return best
 

@@ -71,7 +71,9 @@ class RelightBenchmark(mvframe.Benchmark):
         models["shipped"] = SHIPPED_WEIGHTS
         loaded = {k: load_weights(p)[0] for k, p in models.items() if p.is_file()}
         missing = sorted(set(models) - set(loaded))
-        # buffers are timed from an empty cache, as a first relight of the scene pays them
+        # buffers are timed from an empty cache, as a first relight of the scene pays them;
+        # loading the proxy (once per scene, not per view) is not timed
+        scene.proxy  # noqa: B018
         bctx = dataclasses.replace(ctx, cache_dir=ctx.scratch("relight-bench-cache"))
         sums: dict[str, dict[str, list[float]]] = {}
         t_net: dict[str, float] = {}
