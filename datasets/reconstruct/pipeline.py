@@ -45,11 +45,16 @@ from .fusion import (
 )
 from .patchmatch import PatchMatchSettings, patchmatch_depth
 
-VERSION = "0.2"
+VERSION = "0.3"
 CONSISTENCY_PX = 2.0
 """Geometric consistency: largest forward-backward reprojection error (MVS pixels)."""
 CONSISTENCY_DEPTH = 0.03
 """Geometric consistency: largest relative depth difference."""
+FAR_BOUND = 0.9
+"""Depths beyond this fraction of a view's far bound (1.6x its 98th-percentile sparse-point
+depth, or 4x the camera extent without points) are dropped: PatchMatch leaves pixels with no matching surface (sky, far haze) at
+the end of the search range, where neighbouring views agree with them and the consistency
+filter keeps them, as fragments floating in the sky."""
 MVS_FILE = "mvs"
 
 
@@ -130,10 +135,15 @@ def _run_mvs(task: _MvsTask) -> dict[str, float]:
            for v, c in zip(task.sources, task.src_cams, strict=True)]
     res = patchmatch_depth(task.ref_cam, grey_for_matching(color), list(task.src_cams), src,
                            task.depth_range, task.settings)
-    np.savez(task.out, color=color.astype(np.float16), depth=res["depth"],
-             confidence=res["confidence"], normal=res["normal"].astype(np.float16))
-    return {"seconds": time.perf_counter() - t0,
-            "raw_coverage": float((res["depth"] > 0).mean())}
+    depth = res["depth"]
+    raw = depth > 0
+    unresolved = depth > FAR_BOUND * task.depth_range[1]
+    depth = np.where(unresolved, 0.0, depth).astype(depth.dtype)
+    conf = np.where(unresolved, 0.0, res["confidence"]).astype(res["confidence"].dtype)
+    np.savez(task.out, color=color.astype(np.float16), depth=depth, confidence=conf,
+             normal=res["normal"].astype(np.float16))
+    return {"seconds": time.perf_counter() - t0, "raw_coverage": float(raw.mean()),
+            "far_bound_share": float(unresolved.mean())}
 
 
 @dataclass(frozen=True)
@@ -362,6 +372,7 @@ class CpuReconstructor(Reconstructor):
 
         seconds = time.perf_counter() - t_start
         per_view = {vw.id: {"mvs_coverage": round(s["raw_coverage"], 4),
+                            "far_bound_share": round(s["far_bound_share"], 4),
                             "filtered_coverage": round(fs["coverage"], 4),
                             "seconds": round(s["seconds"], 3)}
                     for vw, s, fs in zip(views, mvs_stats, fstats, strict=True)}
