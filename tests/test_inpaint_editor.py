@@ -112,3 +112,26 @@ def test_mask_drawn_in_one_view(box_room, tmp_path):
         if m.sum() > 50:
             # the box's sides hidden in v002 are not selected elsewhere (measured 0.84-1.0)
             assert res.view(vid).mask("inpainted")[m].mean() > 0.75
+
+
+def test_inpaint_in_camera_clusters(box_room, tmp_path):
+    """--cluster-size 3 splits the 6 views into 2 clusters (3.5): each is inpainted after
+    the other (the second reuses the first's rectified results), the box is still gone in
+    every view and the error in the removed region still drops."""
+    path, truth, masks = box_room
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--select-box", box_arg(), "--dilate", "2",
+                "--cluster-size", "3", "--out", out)
+    assert p.returncode == 0, p.stderr
+    src, res = Scene.load(path), Scene.load(out)
+    assert res.metadata["inpaint"]["clusters"] == 2
+    gains = []
+    for v in src.views:
+        m = masks[v.id]
+        if m.sum() < 50:
+            continue
+        gains.append(metrics.l1(v.image(), truth[v.id], m)
+                     / metrics.l1(res.view(v.id).image(), truth[v.id], m))
+        img = imageio.tonemap(res.view(v.id).image())[m]
+        assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97
+    assert len(gains) >= 4 and min(gains) > 2.0, gains
