@@ -117,11 +117,12 @@ def test_mask_drawn_in_one_view(box_room, tmp_path):
 def test_inpaint_in_camera_clusters(box_room, tmp_path):
     """--cluster-size 3 splits the 6 views into 2 clusters (3.5): each is inpainted after
     the other (the second reuses the first's rectified results), the box is still gone in
-    every view and the error in the removed region still drops."""
+    every view and the error in the removed region still drops; with the resolution
+    cascade of 3.4.1.2 (--levels 2) on."""
     path, truth, masks = box_room
     out = tmp_path / "out"
     p = run_cli("-q", "chain", path, "inpaint", "--select-box", box_arg(), "--dilate", "2",
-                "--cluster-size", "3", "--out", out)
+                "--cluster-size", "3", "--levels", "2", "--out", out)
     assert p.returncode == 0, p.stderr
     src, res = Scene.load(path), Scene.load(out)
     assert res.metadata["inpaint"]["clusters"] == 2

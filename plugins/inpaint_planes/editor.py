@@ -36,7 +36,9 @@ class InpaintParams(mvframe.Params):
     cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
     max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few "
                             "planes keep the zones of 3.3.2 few)")
-    levels: int = Field(3, ge=1, le=6, description="cascaded resolution levels (3.4.1.2)")
+    levels: int = Field(1, ge=1, le=6, description="cascaded resolution levels (3.4.1.2; "
+                        "1: every region at the finest resolution, measured better: "
+                        "docs/inpaint.md)")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
