@@ -52,9 +52,10 @@ CONSISTENCY_DEPTH = 0.03
 """Geometric consistency: largest relative depth difference."""
 FAR_BOUND = 0.9
 """Depths beyond this fraction of a view's far bound (1.6x its 98th-percentile sparse-point
-depth, or 4x the camera extent without points) are dropped: PatchMatch leaves pixels with no matching surface (sky, far haze) at
-the end of the search range, where neighbouring views agree with them and the consistency
-filter keeps them, as fragments floating in the sky."""
+depth, or 4x the camera extent without points) are dropped: PatchMatch leaves pixels with
+no matching surface (sky, far haze) at the end of the search range, where neighbouring
+views agree with them and the consistency filter keeps them, as fragments floating in the
+sky."""
 MVS_FILE = "mvs"
 
 

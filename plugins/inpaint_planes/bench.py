@@ -117,9 +117,11 @@ def consistency(images: dict[str, np.ndarray], masks: dict[str, np.ndarray], sce
 
 
 def depth_error(proxy: mvframe.Proxy, truth: mvframe.Proxy, scene, masks,
-                metres_per_unit: float) -> float:
-    """Median |proxy depth - true object-free depth| inside the removed regions, metres."""
-    errs = []
+                metres_per_unit: float) -> tuple[float, float]:
+    """Median |proxy depth - true object-free depth| inside the removed regions (metres),
+    over the pixels where both have depth, and the share of removed pixels where the
+    method's proxy has depth (a proxy with holes is only measured where it has surface)."""
+    errs, n_has, n_all = [], 0, 0
     for v in scene.views:
         m = masks.get(v.id)
         if m is None or not m.any():
@@ -128,7 +130,13 @@ def depth_error(proxy: mvframe.Proxy, truth: mvframe.Proxy, scene, masks,
         b = truth.render_depth(v.camera)[m]
         ok = np.isfinite(a) & np.isfinite(b)
         errs.append(np.abs(a[ok] - b[ok]))
-    return float(np.median(np.concatenate(errs)) * metres_per_unit) if errs else float("nan")
+        n_has += int(np.isfinite(a).sum())
+        n_all += int(m.sum())
+    if not errs or n_all == 0:
+        return float("nan"), float("nan")
+    e = np.concatenate(errs)
+    return (float(np.median(e)) * metres_per_unit if len(e) else float("nan"),
+            n_has / n_all)
 
 
 class InpaintBenchmark(mvframe.Benchmark):
@@ -201,7 +209,7 @@ class InpaintBenchmark(mvframe.Benchmark):
                  for key in ("psnr", "ssim", "l1")}
             r["consistency"] = consistency(images, masks, scene, truth)
             if depth_err is not None:
-                r["depth_error_m"] = depth_err
+                r["depth_error_m"], r["depth_coverage"] = depth_err
             per = n if method in ("planes", "reprojection_only") else len(ids)
             r["seconds_per_view"] = secs / max(1, per)
             r["peak_memory_mb"] = peak

@@ -32,11 +32,6 @@ class RelightBenchParams(mvframe.Params):
                                     "no_refinement.safetensors, ... (default: the plugin's)")
 
 
-def _display(linear: np.ndarray) -> np.ndarray:
-    """What a viewer shows: sRGB-encoded, clipped to [0, 1] (the metrics' space)."""
-    return mvframe.imageio.linear_to_srgb(np.clip(linear, 0.0, 1.0))
-
-
 def _layer(gt: Path, layer: str, vid: str) -> np.ndarray:
     return mvframe.imageio.read_image(gt / "layers" / layer / f"{vid}.exr", "linear_exr")
 
@@ -104,9 +99,8 @@ class RelightBenchmark(mvframe.Benchmark):
                     t0 = time.perf_counter()
                     outs[k] = predict(model, inp)["output"]
                     t_net[k] = t_net.get(k, 0.0) + time.perf_counter() - t0
-                ref = _display(truth)
                 for k, img in outs.items():
-                    m = mvframe.metrics.image_metrics(_display(img), ref)
+                    m = mvframe.metrics.image_metrics(img, truth)  # tone-mapped inside
                     for key, val in m.items():
                         sums.setdefault(k, {}).setdefault(key, []).append(val)
         n = len(targets) * len(views)
@@ -128,7 +122,7 @@ class RelightBenchmark(mvframe.Benchmark):
         size = f"{views[0].camera.width}x{views[0].camera.height}"
         out = {"scene": str(scene_path), "ours": ours, "results": results,
                "views": [v.id for v in views], "targets": [t["name"] for t in targets],
-               "image_size": size, "metric_space": "sRGB-encoded, clipped to [0, 1]",
+               "image_size": size,
                "source_sun_auto_seconds": t_est,
                "weights": {k: str(p) for k, p in models.items() if k in loaded}}
         if missing:
