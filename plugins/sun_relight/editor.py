@@ -50,7 +50,9 @@ class RelightParams(mvframe.Params):
         return v
 
 
-def _source_sun(scene, params: RelightParams, ctx) -> np.ndarray:
+def source_sun_of(scene, params, ctx) -> np.ndarray:
+    """The captured sun (unit world vector) from ``params``' source options (editor or
+    renderer params), in the order of docs/relight.md."""
     frame = sun_frame(scene)
     if params.source_from_shadow is not None:
         caster, shadow = parse_shadow_pair(params.source_from_shadow)
@@ -67,7 +69,8 @@ def _source_sun(scene, params: RelightParams, ctx) -> np.ndarray:
                                "the scene's sun")
 
 
-def _weights(params: RelightParams) -> Path:
+def weights_file(params) -> Path:
+    """``params.weights`` or the shipped weights; InputError when the file is missing."""
     p = Path(params.weights) if params.weights else SHIPPED_WEIGHTS
     if not p.is_file():
         raise mvframe.InputError(f"relight: weights file {p} not found (train them with "
@@ -97,7 +100,7 @@ class Relight(mvframe.Editor):
     def check(self, scene, params: RelightParams) -> None:
         frame = sun_frame(scene)
         sun_from_text(frame, params.sun, "--sun")  # below the horizon -> InputError
-        _weights(params)
+        weights_file(params)
         if params.view is not None:
             scene.view(params.view)
         if params.source_sun not in (None, "auto"):
@@ -117,10 +120,10 @@ class Relight(mvframe.Editor):
     def apply(self, scene, params: RelightParams, ctx) -> mvframe.Scene:
         frame = sun_frame(scene)
         target = sun_from_text(frame, params.sun, "--sun")
-        source = _source_sun(scene, params, ctx)
+        source = source_sun_of(scene, params, ctx)
         from .network import load_weights  # torch: imported on use, not at registration
 
-        model, meta = load_weights(_weights(params))
+        model, meta = load_weights(weights_file(params))
         out = ctx.derive(scene, self.name)
         views = [v for v in scene.views if params.view in (None, v.id)]
         tr = ctx.progress.track("relight", len(views))
@@ -135,7 +138,7 @@ class Relight(mvframe.Editor):
         out.metadata["relight"] = {"source_sun_az_el": [az, el],
                                    "target_sun_az_el": list(parse_az_el(params.sun)),
                                    "cloudiness": params.cloudiness,
-                                   "weights": meta.get("name", str(_weights(params).name))}
+                                   "weights": meta.get("name", str(weights_file(params).name))}
         if params.sun_path is not None:
             self._timelapse(scene, out, params, source, model, ctx)
         return out

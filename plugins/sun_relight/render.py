@@ -21,7 +21,7 @@ from pydantic import Field, field_validator
 
 import mvframe
 
-from .editor import _source_sun, _weights, relight_view
+from .editor import relight_view, source_sun_of, weights_file
 from .sun import parse_az_el, sun_frame, sun_from_text
 
 
@@ -66,8 +66,8 @@ class RelightRenderer(mvframe.Renderer):
                 raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
             if params.source_sun not in (None, "auto"):
                 sun_from_text(frame, params.source_sun, "--source-sun")
-            source = _source_sun(scene, params, ctx)
-            model, _ = load_weights(_weights(params))
+            source = source_sun_of(scene, params, ctx)
+            model, _ = load_weights(weights_file(params))
             if ctx.plugins is None:
                 raise mvframe.RequirementError("render relight: needs the plugin manager to "
                                                f"find the base renderer {params.base!r}")
