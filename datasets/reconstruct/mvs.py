@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mvframe import Camera
+from mvframe import Camera, imageio
 
 
 @dataclass(frozen=True)
@@ -128,10 +128,7 @@ def select_neighbours(cameras: list[Camera], depth_hint: np.ndarray, count: int,
 def grey_for_matching(image: np.ndarray) -> np.ndarray:
     """Linear RGB (H, W, 3) to the sRGB-encoded luminance (H, W) float32 that ZNCC compares
     (perceptual encoding keeps dark texture)."""
-    lum = image[..., 0] * 0.2126 + image[..., 1] * 0.7152 + image[..., 2] * 0.0722
-    lum = np.clip(lum, 0, 1)
-    return np.where(lum <= 0.0031308, 12.92 * lum,
-                    1.055 * np.power(lum, 1 / 2.4) - 0.055).astype(np.float32)
+    return imageio.linear_to_srgb(imageio.luminance(image))
 
 
 def resize(image: torch.Tensor, height: int, width: int) -> torch.Tensor:

@@ -121,7 +121,7 @@ def _exposure(r: rnd.Renderer, cams, sun: dict, sky: dict, turb: float) -> float
         r.set_sky(r.scene("sun"), np.array(sun["direction"]), turb)
         r.set_sky(r.scene("sky"), np.array(sky["sun_direction"]), sky["turbidity"])
         img = r.render(r.scene("sun"), small, 4, 7) + r.render(r.scene("sky"), small, 4, 7)
-        lum.append(img @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32))
+        lum.append(imageio.luminance(img))
     p = float(np.percentile(np.concatenate([x.ravel() for x in lum]), EXPOSURE_PERCENTILE))
     return EXPOSURE_TARGET / p if p > 0 else 1.0
 

@@ -51,6 +51,15 @@ def tonemap(image: np.ndarray) -> np.ndarray:
     return linear_to_srgb(image)
 
 
+#: Rec. 709 / sRGB luminance weights of linear R, G, B
+LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+
+
+def luminance(image: np.ndarray) -> np.ndarray:
+    """Rec. 709 luminance (...) float32 of a linear RGB image (..., 3)."""
+    return (np.asarray(image, dtype=np.float32) @ LUMA).astype(np.float32)
+
+
 def to_uint8(image: np.ndarray) -> np.ndarray:
     """Linear float image to displayable 8-bit sRGB (for previews and contact sheets)."""
     return np.round(linear_to_srgb(image) * 255.0).astype(np.uint8)

@@ -5,6 +5,7 @@ object-free truth, for our planes method and the baselines ``telea`` (OpenCV, pe
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -62,8 +63,10 @@ def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.
     outside its own target (the editor's reprojection step alone); what no view sees is
     filled by Telea."""
     out = {}
+    # each source's image decoded once, whichever target views it lends to (the results
+    # of every view are held anyway)
     sources = [Source(v.id, v.camera, cleaned_depth(proxy, v.camera), masks.get(v.id),
-                      v.image) for v in scene.views]
+                      functools.cache(v.image)) for v in scene.views]
     for v, me in zip(scene.views, sources, strict=True):
         m = masks.get(v.id)
         img = v.image()

@@ -32,10 +32,6 @@ class RelightBenchParams(mvframe.Params):
                                     "no_refinement.safetensors, ... (default: the plugin's)")
 
 
-def _layer(gt: Path, layer: str, vid: str) -> np.ndarray:
-    return mvframe.imageio.read_image(gt / "layers" / layer / f"{vid}.exr", "linear_exr")
-
-
 class RelightBenchmark(mvframe.Benchmark):
     """Relighting against synthetic truth; run it on a held-out scene after
     `mvframe reconstruct`, so every input comes from the MVS proxy."""
@@ -56,7 +52,8 @@ class RelightBenchmark(mvframe.Benchmark):
         if not scene.has_proxy:
             raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
                                            "reconstruct` on it first")
-        from .network import load_weights, predict  # torch: on use
+        from .data import gt_layer  # torch: on use
+        from .network import load_weights, predict
 
         src = np.asarray(suns[0]["direction"], float)
         targets = suns[1 : 1 + params.targets]
@@ -77,7 +74,8 @@ class RelightBenchmark(mvframe.Benchmark):
         for t in targets:
             tgt = np.asarray(t["direction"], float)
             for v in views:
-                truth = _layer(gt, t["name"], v.id) + _layer(gt, "sky_00", v.id)
+                truth = (gt_layer(scene_path, t["name"], v.id)
+                         + gt_layer(scene_path, "sky_00", v.id))
                 t0 = time.perf_counter()
                 inputs = relight_inputs(scene, v, src, tgt, bctx)
                 t_buf += time.perf_counter() - t0

@@ -72,7 +72,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import Field, field_validator
 
-from mvframe import BufferGenerator, Params, RequirementError, RunContext, Scene, View, geometry
+from mvframe import (
+    BufferGenerator,
+    Params,
+    RequirementError,
+    RunContext,
+    Scene,
+    View,
+    geometry,
+    imageio,
+)
 
 from .sun import check_above_horizon, elevation_of, sun_frame
 
@@ -556,18 +565,13 @@ def relight_inputs(scene: Scene, view: View, source_sun, target_sun, ctx: RunCon
 
 
 # -- the "proxy shadows" baseline ---------------------------------------------------------------
-def luminance(image: np.ndarray) -> np.ndarray:
-    """Rec. 709 luminance (H, W) of a linear RGB image (H, W, 3)."""
-    return image[..., 0] * 0.2126 + image[..., 1] * 0.7152 + image[..., 2] * 0.0722
-
-
 def lit_shadow_ratio(image: np.ndarray, shadow_src: np.ndarray,
                      valid: np.ndarray | None = None, min_pixels: int = 16) -> float:
     """Global lit/shadow luminance ratio of an image (H, W, 3) from its source shadow mask
     (H, W; 1 lit): median luminance of lit pixels over that of shadowed pixels (only where
     ``valid``, when given), at least 1. ``DEFAULT_LIT_SHADOW_RATIO`` when either set has
     fewer than ``min_pixels`` pixels or the shadowed median is 0."""
-    lum = luminance(np.asarray(image, dtype=np.float32))
+    lum = imageio.luminance(image)
     m = np.asarray(shadow_src) > 0.5
     ok = np.ones_like(m) if valid is None else (np.asarray(valid) > 0.5)
     lit, sh = lum[m & ok], lum[~m & ok]

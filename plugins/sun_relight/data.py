@@ -77,7 +77,6 @@ CACHE_VERSION = "1"
 #: Synth seeds reserved for evaluation: never trained on.
 HELD_OUT_SEEDS = range(900, 1000)
 CLOUDY_P90 = 0.35
-LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
 
 
 # -- A.1 compositing and augmentation ---------------------------------------------------------
@@ -197,7 +196,9 @@ def spread_suns(dirs: np.ndarray, k: int) -> list[int]:
     return sorted(chosen)
 
 
-def _layer(folder: Path, layer: str, view_id: str) -> np.ndarray:
+def gt_layer(folder: Path, layer: str, view_id: str) -> np.ndarray:
+    """The synthetic truth's linear layer ``layer`` (sun_KK, sky_JJ, cloudy) of one view of
+    the scene in ``folder``."""
     return imageio.read_image(folder / "gt" / "layers" / layer / f"{view_id}.exr",
                               "linear_exr", what=f"gt layer {layer}")
 
@@ -215,7 +216,7 @@ class _LayerLoader:
         key = (self.layer, view.id)
         a = self.cache.get(key)
         if a is None:
-            a = _layer(self.folder, self.layer, view.id)
+            a = gt_layer(self.folder, self.layer, view.id)
             self.cache[key] = a
             while len(self.cache) > self.max_items:
                 self.cache.popitem(last=False)
@@ -275,7 +276,7 @@ def precompute_scene(folder: str | Path, cache_root: str | Path, ctx: RunContext
     else:
         lum = []
         for v in scene.views:
-            c = _layer(folder, "cloudy", v.id) @ LUMA
+            c = imageio.luminance(gt_layer(folder, "cloudy", v.id))
             lum.append(c.reshape(-1)[:: max(1, c.size // 4096)])
         p90 = float(np.percentile(np.concatenate(lum), 90))
         w, h = scene.views[0].camera.size
@@ -295,13 +296,13 @@ def precompute_scene(folder: str | Path, cache_root: str | Path, ctx: RunContext
     for v in todo:
         arrays: dict[str, np.ndarray] = {}
         for k in range(len(suns)):
-            arrays[f"sun{k}"] = _layer(folder, f"sun_{k:02d}", v.id).astype(np.float16)
+            arrays[f"sun{k}"] = gt_layer(folder, f"sun_{k:02d}", v.id).astype(np.float16)
             gt = imageio.read_mask(folder / "gt" / "shadow" / f"sun_{k:02d}" / f"{v.id}.png",
                                    what=f"gt shadow sun_{k:02d}")
             arrays[f"gt{k}"] = gt.astype(np.uint8)
         for j in range(n_sky):
-            arrays[f"sky{j}"] = _layer(folder, f"sky_{j:02d}", v.id).astype(np.float16)
-        arrays["cloudy"] = _layer(folder, "cloudy", v.id).astype(np.float16)
+            arrays[f"sky{j}"] = gt_layer(folder, f"sky_{j:02d}", v.id).astype(np.float16)
+        arrays["cloudy"] = gt_layer(folder, "cloudy", v.id).astype(np.float16)
         g = B.view_geometry(proxy, v.camera)
         hw = g.shape[:2]
         for k, s in enumerate(suns):

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mvframe import InputError, RunContext, Scene, View
+from mvframe import InputError, RunContext, Scene, View, imageio
 
 from .buffers import (
     DEFAULT_OFFSET,
@@ -47,7 +47,6 @@ from .buffers import (
     _dot3,
     _require_proxy,
     cast_shadows,
-    luminance,
 )
 from .sun import az_el_from_direction, direction_from_az_el, sun_frame
 
@@ -106,7 +105,7 @@ def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float
     if rows < 2 or cols < 2:
         return None
     img = view.image()[: rows * s, : cols * s]
-    lum = luminance(img).reshape(rows, s, cols, s).mean(axis=(1, 3))
+    lum = imageio.luminance(img).reshape(rows, s, cols, s).mean(axis=(1, 3))
     sub = g[s // 2: rows * s: s, s // 2: cols * s: s][:rows, :cols]
     valid = sub[..., 8] > 0
     if valid.sum() < 16:
