@@ -46,8 +46,9 @@ def room(tmp_path_factory):
 def test_surface_scores_against_true_mesh(room):
     rec, truth, scene = room
     s = surface_scores(rec.proxy, truth, scene.cameras, 0.01 * truth.extent(), samples=30000)
-    # measured 0.83 / 0.33 (10 views, 320x240, --quality low: PatchMatch at 320x240; the
-    # plane sweep it replaced had 0.86 / 0.22); the bounds leave margin for noise.
+    # measured 0.84 / 0.41 (10 views, 320x240, --quality low, reconstruct 0.4 with its
+    # geometric pass; 0.83 / 0.33 before it, and the plane sweep PatchMatch replaced had
+    # 0.86 / 0.22); the bounds leave margin for noise.
     # Completeness stays lowish: the far walls are seen by 1-2 views each and their
     # textures alias at this size, so the consistency filter drops them (a real MVS hole).
     assert s["accuracy"] > 0.77

@@ -60,44 +60,65 @@ class StereoSettings:
 
 
 # -- neighbour selection -----------------------------------------------------------------------
+SCALE_SIGMA = float(np.log(1.5))
+"""Neighbour selection: Gaussian in the log of the depth ratio source / reference of the
+sample points (a source 1.5x nearer or farther scores exp(-1/2) of one at the same depth)."""
+
+
+HINT_FACTORS = (0.2, 0.4, 0.8, 1.6)
+"""Neighbour selection without sparse points: depths of the sample points, as multiples of
+the view's typical depth (the near ground and the far facades both need sources)."""
+
+
 def select_neighbours(cameras: list[Camera], depth_hint: np.ndarray, count: int,
                       min_angle: float = 1.0, best_angle: float = 12.0,
-                      points: np.ndarray | None = None) -> list[list[int]]:
+                      points: np.ndarray | None = None,
+                      scale_sigma: float = SCALE_SIGMA,
+                      per_point: int = 3) -> list[list[int]]:
     """For each camera the indices of its ``count`` best source views.
 
-    The score of source j for reference i is averaged over sample points of what view i
-    sees: the sparse points ``points`` (P, 3) that project into view i (up to 400 of them)
-    when there are at least 20, else a 5 x 5 grid of its pixels at ``depth_hint[i]`` (a
-    typical scene depth per view). A point counts when view j sees it (in front, inside the
+    The score of source j for reference i is taken at sample points of what view i sees,
+    spread over its image: one per cell of an 8 x 6 grid, at the depth of the sparse points
+    ``points`` (P, 3) that project into the cell (:func:`_cell_samples`), else a 5 x 5 grid
+    of its pixels, each at ``HINT_FACTORS`` times ``depth_hint[i]`` (a typical scene depth
+    per view). A point counts when view j sees it (in front, inside the
     image) with a Gaussian of its triangulation angle (peak at ``best_angle`` degrees, sigma
     6 below and 18 above, zero under ``min_angle``); the mean is weighted by the cosine
     between viewing directions (zero beyond 75 degrees). Sampling the whole view, not only
     its centre, matters for a camera walking forward: there the centre has no parallax, but
     the facades and the ground at the sides do, seen best from the views behind.
+
+    A Gaussian in the log of the depth ratio (source / reference, sigma ``scale_sigma``)
+    multiplies the score of each point: a source that sees the point much nearer or farther
+    sees its window at another scale, and ZNCC decorrelates.
+
+    The sources are chosen greedily for coverage, not by their mean score alone: each next
+    source is the one that most raises, summed over the points, the sum of each point's
+    ``per_point`` best scores among the chosen. A forward walk needs this: the near ground
+    and facades at the image borders are seen at a similar scale only by the previous view
+    or two, the far street in the middle has parallax only from views farther away, and
+    a ranking by the mean picks only the latter.
     """
     n = len(cameras)
     c = np.array([cam.center for cam in cameras])
     f = np.array([cam.forward for cam in cameras])
-    rng = np.random.default_rng(0)
     out: list[list[int]] = []
     for i in range(n):
         cam = cameras[i]
         P = None
         if points is not None and len(points) >= 20:
-            uv, z = cam.project(points)
-            ok = (z > 0) & cam.in_image(uv)
-            if ok.sum() >= 20:
-                P = points[ok]
-                if len(P) > 400:
-                    P = P[rng.choice(len(P), 400, replace=False)]
-        if P is None:
+            P = _cell_samples(cam, points)
+        if P is None:  # depth unknown: a grid of pixels, each at a spread of depths
             u = (np.linspace(0.1, 0.9, 5) * cam.width)
             v = (np.linspace(0.1, 0.9, 5) * cam.height)
             uv = np.stack(np.meshgrid(u, v), -1).reshape(-1, 2)
-            P = cam.unproject(uv, np.full(len(uv), float(depth_hint[i])))
+            uv = np.tile(uv, (len(HINT_FACTORS), 1))
+            z = np.repeat(np.asarray(HINT_FACTORS) * float(depth_hint[i]), 25)
+            P = cam.unproject(uv, z)
         a = P - c[i]
         a /= np.linalg.norm(a, axis=1, keepdims=True) + 1e-12
-        scores = np.zeros(n)
+        z_ref = cam.project(P)[1]
+        G = np.zeros((n, len(P)))
         for j in range(n):
             if j == i:
                 continue
@@ -113,15 +134,62 @@ def select_neighbours(cameras: list[Camera], depth_hint: np.ndarray, count: int,
             ang = np.degrees(np.arccos(np.clip((a * b).sum(1), -1, 1)))
             sigma = np.where(ang < best_angle, 6.0, 18.0)
             g = np.exp(-((ang - best_angle) ** 2) / (2 * sigma**2))
-            g = np.where((ang >= min_angle) & vis, g, 0.0)
-            scores[j] = float(g.mean()) * (0.5 + 0.5 * cosf)
-        order = [j for j in np.argsort(-scores) if scores[j] > 0][:count]
+            # resolution: a source that sees the point much nearer or farther sees its
+            # window at another scale (sampled sparsely: aliased), and ZNCC decorrelates
+            ratio = np.log(np.maximum(zj, 1e-9) / np.maximum(z_ref, 1e-9))
+            g = g * np.exp(-(ratio**2) / (2 * scale_sigma**2))
+            G[j] = np.where((ang >= min_angle) & vis, g, 0.0) * (0.5 + 0.5 * cosf)
+        order = _greedy_cover(G, count, per_point)
         if not order:  # degenerate layouts: fall back to the nearest centres
             d = np.linalg.norm(c - c[i], axis=1)
             d[i] = np.inf
             order = list(np.argsort(d)[: min(count, n - 1)])
         out.append([int(j) for j in order])
     return out
+
+
+def _cell_samples(cam: Camera, points: np.ndarray, cells: tuple[int, int] = (8, 6),
+                  quantile: float = 30.0) -> np.ndarray | None:
+    """Sample points spread over the image of ``cam``: one per cell of a ``cells`` grid that
+    sparse points project into, at the cell centre's pixel and the ``quantile`` percentile
+    of those points' depths (low: points seen through the cell but hidden behind its
+    surface are farther). ``None`` when fewer than a quarter of the cells have points."""
+    uv, z = cam.project(points)
+    ok = (z > 0) & cam.in_image(uv)
+    if ok.sum() < 20:
+        return None
+    uv, z = uv[ok], z[ok]
+    cw, ch = cells
+    cx = np.clip((uv[:, 0] / cam.width * cw).astype(np.int64), 0, cw - 1)
+    cy = np.clip((uv[:, 1] / cam.height * ch).astype(np.int64), 0, ch - 1)
+    cell = cy * cw + cx
+    pix, dep = [], []
+    for k in np.unique(cell):
+        pix.append(((k % cw + 0.5) * cam.width / cw, (k // cw + 0.5) * cam.height / ch))
+        dep.append(np.percentile(z[cell == k], quantile))
+    if len(pix) < cw * ch / 4:
+        return None
+    return cam.unproject(np.array(pix), np.array(dep))
+
+
+def _greedy_cover(G: np.ndarray, count: int, per_point: int) -> list[int]:
+    """Up to ``count`` rows of the score matrix ``G`` (sources, points), each next one the
+    row that most raises the sum over the points of each point's ``per_point`` best chosen
+    scores; rows that add nothing are not chosen."""
+    chosen: list[int] = []
+    best = np.zeros((per_point, G.shape[1]))  # per point, its best chosen scores (descending)
+    free = G.any(axis=1)
+    for _ in range(min(count, int(free.sum()))):
+        # the gain of adding row j: it replaces each point's weakest kept score if higher
+        gain = np.maximum(G - best[-1], 0).sum(axis=1) + 1e-9 * G.sum(axis=1)
+        gain[~free] = -1.0
+        j = int(np.argmax(gain))
+        if gain[j] <= 0:
+            break
+        chosen.append(j)
+        free[j] = False
+        best = -np.sort(-np.vstack([best, G[j]]), axis=0)[:per_point]
+    return chosen
 
 
 # -- image helpers --------------------------------------------------------------------------------

@@ -12,6 +12,12 @@ pixels of one colour test, in parallel, the planes of the other colour's nearby 
 planes with shrinking perturbations (refinement). A coarse-to-fine schedule runs the
 search at half (and quarter) resolution first and upsamples the planes.
 
+A second, geometric pass (COLMAP's ``geom_consistency``) starts from the first pass's planes
+at full resolution and adds to each source's cost a weighted forward-backward reprojection
+error through that source's first-pass depth map: where photometry alone is ambiguous (the
+small parallax of a forward walk, repetitive cobblestones) the views settle on depths they
+agree on, which is what the consistency filter and the fusion keep.
+
 Slanted planes matter: a forward-walking camera sees the ground and the facades at grazing
 angles, where fronto-parallel windows decorrelate.
 
@@ -63,9 +69,17 @@ class PatchMatchSettings:
     ones: the coarse level's answer in textureless areas survives)."""
     max_scale: float = 4.0
     """Largest stretch (and 1 / smallest) of the window by a hypothesis' warp."""
-    prefilter: float = 1.0
+    prefilter: float = 0.5
     """Gaussian blur (sigma in pixels) of the matching images first: suppresses pixel noise
     (sensor noise, or a path tracer's at few samples) that decorrelates small windows."""
+    geom_weight: float = 0.3
+    """Geometric pass: weight of the reprojection error (pixels) in each source's cost
+    (COLMAP's ``geom_consistency_regularizer``)."""
+    geom_max_px: float = 3.0
+    """Geometric pass: largest reprojection error counted (COLMAP's
+    ``geom_consistency_max_cost``)."""
+    geom_iterations: int = 2
+    """Geometric pass: red-black iterations."""
     seed: int = 0
 
 
@@ -85,9 +99,51 @@ def _bilinear(img, u, v):
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)
+def _reprojection_error(px, py, X0, X1, X2, s, gdep, gK, gKinv, gR, gt, Kref, gmax):
+    """Forward-backward reprojection error (pixels, at most ``gmax``) of the reference point
+    X (camera frame) at pixel (px, py) through source ``s``'s depth map."""
+    R = gR[s]
+    t = gt[s]
+    xs = R[0, 0] * X0 + R[0, 1] * X1 + R[0, 2] * X2 + t[0]
+    ys = R[1, 0] * X0 + R[1, 1] * X1 + R[1, 2] * X2 + t[1]
+    zs = R[2, 0] * X0 + R[2, 1] * X1 + R[2, 2] * X2 + t[2]
+    if zs <= 1e-9:
+        return gmax
+    K = gK[s]
+    us = K[0, 0] * xs / zs + K[0, 1] * ys / zs + K[0, 2]
+    vs = K[1, 1] * ys / zs + K[1, 2]
+    iu = int(math.floor(us))
+    iv = int(math.floor(vs))
+    if iu < 0 or iv < 0 or iu >= gdep.shape[2] - 1 or iv >= gdep.shape[1] - 1:
+        return gmax
+    ds = gdep[s, iv, iu]
+    if ds <= 0.0:
+        return gmax
+    Ki = gKinv[s]
+    # the source's point along its own ray through (us, vs), back in the reference frame
+    qx = ds * (Ki[0, 0] * us + Ki[0, 1] * vs + Ki[0, 2]) - t[0]
+    qy = ds * (Ki[1, 0] * us + Ki[1, 1] * vs + Ki[1, 2]) - t[1]
+    qz = ds * (Ki[2, 0] * us + Ki[2, 1] * vs + Ki[2, 2]) - t[2]
+    bx = R[0, 0] * qx + R[1, 0] * qy + R[2, 0] * qz
+    by = R[0, 1] * qx + R[1, 1] * qy + R[2, 1] * qz
+    bz = R[0, 2] * qx + R[1, 2] * qy + R[2, 2] * qz
+    if bz <= 1e-9:
+        return gmax
+    ub = Kref[0, 0] * bx / bz + Kref[0, 1] * by / bz + Kref[0, 2]
+    vb = Kref[1, 1] * by / bz + Kref[1, 2]
+    e = math.sqrt((ub - px) ** 2 + (vb - py) ** 2)
+    return e if e < gmax else gmax
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True)
 def _cost(y, x, depth, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs, sizes,
-          top_k, tmp, max_scale=2.0):
-    """Aggregated cost of plane (depth, normal) at reference pixel (y, x)."""
+          top_k, tmp, max_scale, geo):
+    """Aggregated cost of plane (depth, normal) at reference pixel (y, x).
+
+    ``geo`` = (source depth maps (S, H+1, W+1), source K (S, 3, 3), source K^-1, R_rel
+    (S, 3, 3), t_rel (S, 3), reference K (3, 3), [weight, max px]): with a weight > 0, each
+    source's cost adds ``weight * min(forward-backward reprojection error, max px)`` through
+    that source's depth map (COLMAP's geometric consistency term)."""
     H, W = ref.shape
     S = A.shape[0]
     K = offs.shape[0]
@@ -108,6 +164,10 @@ def _cost(y, x, depth, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs, siz
     w2 = (kinv[0, 2] * nx + kinv[1, 2] * ny + kinv[2, 2] * nz) / dpl
     m_i = mu[y, x]
     s_i = sd[y, x]
+    gdep = geo[0]
+    lam = geo[6][0]
+    gmax = geo[6][1]
+    miss = MISSING + lam * gmax
     for s in range(S):
         h00 = A[s, 0, 0] - b[s, 0] * w0
         h01 = A[s, 0, 1] - b[s, 0] * w1
@@ -123,7 +183,7 @@ def _cost(y, x, depth, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs, siz
         # wrong, strongly slanted planes fake a good correlation
         hz = h20 * px + h21 * py + h22
         if hz <= 1e-9:
-            tmp[s] = MISSING
+            tmp[s] = miss
             continue
         uc = (h00 * px + h01 * py + h02) / hz
         vc = (h10 * px + h11 * py + h12) / hz
@@ -138,7 +198,7 @@ def _cost(y, x, depth, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs, siz
         q_ = math.sqrt(e_ * e_ + k_ * k_)
         r_ = math.sqrt(f_ * f_ + g_ * g_)
         if q_ + r_ > max_scale or abs(q_ - r_) < 1.0 / max_scale:
-            tmp[s] = MISSING
+            tmp[s] = miss
             continue
         ws = sizes[s, 0] - 1.001
         hs = sizes[s, 1] - 1.001
@@ -169,19 +229,24 @@ def _cost(y, x, depth, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs, siz
             sjj += wk * j * j
             sij += wk * j * ref[qy, qx]
         if not ok:
-            tmp[s] = MISSING
+            tmp[s] = miss
             continue
         m_j = sj
         var_j = sjj - m_j * m_j
         if var_j < 1e-8:
-            tmp[s] = MISSING
+            tmp[s] = miss
             continue
         ncc = (sij - m_i * m_j) / (s_i * math.sqrt(var_j) + 1e-12)
         if ncc > 1.0:
             ncc = 1.0
         elif ncc < -1.0:
             ncc = -1.0
-        tmp[s] = 1.0 - ncc
+        c_s = 1.0 - ncc
+        if lam > 0.0:
+            c_s += lam * _reprojection_error(px, py, depth * rx, depth * ry, depth * rz, s,
+                                             gdep, geo[1], geo[2], geo[3], geo[4], geo[5],
+                                             gmax)
+        tmp[s] = c_s
     # mean of the top_k lowest (insertion sort of a handful)
     for i in range(1, S):
         key = tmp[i]
@@ -275,7 +340,7 @@ def _seed(s):
 
 @nb.njit(cache=True, nogil=True)
 def _init_costs(depth, normal, cost, ref, wts, offs, mu, sd, kinv, A, b, srcs, sizes, top_k,
-                seed, max_scale):
+                seed, max_scale, geo):
     H, W = depth.shape
     S = A.shape[0]
     for y in nb.prange(H):
@@ -284,7 +349,7 @@ def _init_costs(depth, normal, cost, ref, wts, offs, mu, sd, kinv, A, b, srcs, s
         for x in range(W):
             cost[y, x] = _cost(y, x, depth[y, x], normal[y, x, 0], normal[y, x, 1],
                                normal[y, x, 2], ref, wts, offs, mu, sd, kinv, A, b, srcs,
-                               sizes, top_k, tmp, max_scale)
+                               sizes, top_k, tmp, max_scale, geo)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -308,7 +373,7 @@ def _random_init(depth, normal, kinv, inv_lo, inv_hi, seed):
 
 @nb.njit(cache=True, nogil=True)
 def _sweep(colour, it, iters, depth, normal, cost, ref, wts, offs, mu, sd, kinv, A, b, srcs,
-           sizes, top_k, inv_lo, inv_hi, seed, random_planes, max_scale):
+           sizes, top_k, inv_lo, inv_hi, seed, random_planes, max_scale, geo):
     """One half-iteration: pixels of ``colour`` test their neighbours' planes, then
     refinement hypotheses."""
     H, W = depth.shape
@@ -380,7 +445,7 @@ def _sweep(colour, it, iters, depth, normal, cost, ref, wts, offs, mu, sd, kinv,
                 if nx == bnx and ny == bny and nz == bnz and abs(d - bd) <= 1e-6 * bd:
                     continue  # the plane this pixel already has (propagation copies planes)
                 c = _cost(y, x, d, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs,
-                          sizes, top_k, tmp, max_scale)
+                          sizes, top_k, tmp, max_scale, geo)
                 if c < best_c:
                     best_c = c
                     bd = d
@@ -406,7 +471,7 @@ def _sweep(colour, it, iters, depth, normal, cost, ref, wts, offs, mu, sd, kinv,
                         nx, ny, nz = bnx, bny, bnz
                 d = 1.0 / inv
                 c = _cost(y, x, d, nx, ny, nz, ref, wts, offs, mu, sd, kinv, A, b, srcs,
-                          sizes, top_k, tmp, max_scale)
+                          sizes, top_k, tmp, max_scale, geo)
                 if c < best_c:
                     best_c = c
                     bd = d
@@ -465,15 +530,53 @@ def _level_inputs(ref_cam: Camera, src_cams: list[Camera], ref_grey, src_greys, 
     return cam, ref, kinv, A, bvec, stack, sizes
 
 
+def _geometry(ref_cam: Camera, src_cams: list[Camera], src_depths, weight: float,
+              max_px: float):
+    """The ``geo`` tuple of :func:`_cost` (a zero weight and empty maps: photometric only)."""
+    S = len(src_cams)
+    if src_depths is None or weight <= 0:
+        z3 = np.zeros((S, 3, 3))
+        return (np.zeros((S, 2, 2), np.float32), z3, z3, z3, np.zeros((S, 3)),
+                np.asarray(ref_cam.K, np.float64), np.array([0.0, max_px]))
+    hmax = max(d.shape[0] for d in src_depths)
+    wmax = max(d.shape[1] for d in src_depths)
+    stack = np.zeros((S, hmax + 1, wmax + 1), np.float32)
+    K = np.zeros((S, 3, 3))
+    Ki = np.zeros((S, 3, 3))
+    R = np.zeros((S, 3, 3))
+    t = np.zeros((S, 3))
+    for i, (c, d) in enumerate(zip(src_cams, src_depths, strict=True)):
+        if d.shape != (c.height, c.width):
+            raise ValueError(f"source depth map {d.shape} does not match its camera {c.size}")
+        stack[i, : d.shape[0], : d.shape[1]] = d
+        K[i] = c.K
+        Ki[i] = np.linalg.inv(c.K)
+        R[i] = c.R @ ref_cam.R.T
+        t[i] = c.t - R[i] @ ref_cam.t
+    return (stack, K, Ki, R, t, np.asarray(ref_cam.K, np.float64),
+            np.array([float(weight), float(max_px)]))
+
+
 def patchmatch_depth(ref_cam: Camera, ref_grey: np.ndarray, src_cams: list[Camera],
                      src_greys: list[np.ndarray], depth_range: tuple[float, float],
-                     settings: PatchMatchSettings) -> dict[str, np.ndarray]:
+                     settings: PatchMatchSettings, *, init: tuple | None = None,
+                     src_depths: list[np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Depth, normal and confidence of the reference view at the size of ``ref_cam``.
 
     ``ref_grey`` (H, W) and ``src_greys`` [(Hs, Ws)] are matching images at the sizes of their
     cameras; ``depth_range`` (near, far) in camera z. Returns ``depth`` (H, W) float32 (0 where
     none), ``normal`` (H, W, 3) float32 (reference camera frame), ``confidence`` (H, W) float32
-    in [0, 1] (0 where no depth) and ``ncc`` (H, W) float32 (aggregated ZNCC of the winner).
+    in [0, 1] (0 where no depth), ``ncc`` (H, W) float32 (aggregated ZNCC of the winner) and
+    ``plane_depth`` (H, W) float32 (the winner's depth everywhere, unmasked).
+
+    The geometric pass (COLMAP's ``geom_consistency``): with ``init`` = (plane_depth, normal)
+    of a first, photometric pass and ``src_depths`` the sources' first-pass ``plane_depth``
+    maps (at their cameras' sizes), PatchMatch runs again at full resolution only, starting
+    from ``init``, for ``settings.geom_iterations`` iterations, each source's cost adding
+    ``settings.geom_weight`` times the forward-backward reprojection error through its depth
+    map (at most ``settings.geom_max_px``). Views then agree where the photometric cost alone
+    is ambiguous (a forward walk's small parallax, repetitive texture). Confidence and the
+    ``min_ncc`` test use the photometric cost of the final planes.
     """
     near, far = depth_range
     inv_lo, inv_hi = 1.0 / far, 1.0 / near
@@ -487,7 +590,10 @@ def patchmatch_depth(ref_cam: Camera, ref_grey: np.ndarray, src_cams: list[Camer
     depth = normal = prev_kinv = None
     seed = int(settings.seed)
     _seed(seed)
-    for level in range(settings.levels - 1, -1, -1):
+    photometric = _geometry(ref_cam, src_cams, None, 0.0, settings.geom_max_px)
+    geometric = init is not None and src_depths is not None
+    levels = 1 if geometric else settings.levels
+    for level in range(levels - 1, -1, -1):
         s = 0.5**level
         cam, ref, kinv, A, bvec, stack, sizes = _level_inputs(ref_cam, src_cams, ref_grey,
                                                               src_greys, s)
@@ -495,7 +601,19 @@ def patchmatch_depth(ref_cam: Camera, ref_grey: np.ndarray, src_cams: list[Camer
         mu = np.zeros((h, w), np.float32)
         sd = np.zeros((h, w), np.float32)
         wts = _window_weights(ref, offs, settings.sigma_color, settings.sigma_space, mu, sd)
-        if depth is None:
+        geo = photometric
+        if geometric:
+            assert init is not None
+            depth = np.ascontiguousarray(init[0], np.float64)
+            normal = np.ascontiguousarray(init[1], np.float64)
+            if depth.shape != (h, w):
+                raise ValueError(f"init depth {depth.shape} does not match the camera {(h, w)}")
+            normal /= np.linalg.norm(normal, axis=-1, keepdims=True) + 1e-12
+            iters = settings.geom_iterations
+            it0 = 2
+            geo = _geometry(cam, src_cams, src_depths, settings.geom_weight,
+                            settings.geom_max_px)
+        elif depth is None:
             depth = np.zeros((h, w))
             normal = np.zeros((h, w, 3))
             _random_init(depth, normal, kinv, inv_lo, inv_hi, seed)
@@ -507,21 +625,25 @@ def patchmatch_depth(ref_cam: Camera, ref_grey: np.ndarray, src_cams: list[Camer
             it0 = 2  # finer levels start with smaller perturbations
         cost = np.zeros((h, w))
         _init_costs(depth, normal, cost, ref, wts, offs, mu, sd, kinv, A, bvec, stack, sizes,
-                    top_k, seed, settings.max_scale)
+                    top_k, seed, settings.max_scale, geo)
         for it in range(iters):
             for colour in (0, 1):
                 _sweep(colour, it0 + it, iters, depth, normal, cost, ref, wts, offs, mu, sd,
                        kinv, A, bvec, stack, sizes, top_k, inv_lo, inv_hi, seed + 17 * level,
-                       it0 == 0 or settings.random_fine, settings.max_scale)
+                       it0 == 0 or settings.random_fine, settings.max_scale, geo)
+        if geo is not photometric:  # the photometric cost of the final planes
+            _init_costs(depth, normal, cost, ref, wts, offs, mu, sd, kinv, A, bvec, stack,
+                        sizes, top_k, seed, settings.max_scale, photometric)
         prev_kinv = kinv
     assert depth is not None and normal is not None
     ncc = 1.0 - cost
     ok = (ncc >= settings.min_ncc) & (sd >= settings.min_texture)
     conf = np.clip(ncc, 0, 1)
+    plane_depth = depth.astype(np.float32)
     depth = np.where(ok, depth, 0.0).astype(np.float32)
     conf = np.where(ok, conf, 0.0).astype(np.float32)
     return {"depth": depth, "normal": normal.astype(np.float32), "confidence": conf,
-            "ncc": ncc.astype(np.float32)}
+            "ncc": ncc.astype(np.float32), "plane_depth": plane_depth}
 
 
 def _upsample_planes(depth, normal, kinv_c, kinv_f, h, w):

@@ -1,8 +1,9 @@
 """The ``cpu`` reconstructor: input (scene or image folder) -> poses (kept or SfM, aligned)
 -> per-view PatchMatch MVS with slanted planes (:mod:`.patchmatch`, numba; the views run
-side by side on the executor) -> geometric-consistency filtering -> TSDF fusion of all
-filtered maps -> the scene's proxy with per-vertex confidence, and the per-view depth maps
-as the scene file ``mvs``.
+side by side on the executor): a photometric pass, then a geometric pass that refines each
+view's planes against its sources' first-pass depth maps (COLMAP's geometric consistency)
+-> geometric-consistency filtering -> TSDF fusion of all filtered maps -> the scene's proxy
+with per-vertex confidence, and the per-view depth maps as the scene file ``mvs``.
 
 The per-view maps (``mvs/VIEW.npz``): ``depth`` (h, w) float32 camera z, 0 where there is
 none; ``confidence`` (h, w) float32 in [0, 1] (0 where no depth); ``consistent_views``
@@ -45,7 +46,7 @@ from .fusion import (
 )
 from .patchmatch import PatchMatchSettings, patchmatch_depth
 
-VERSION = "0.3"
+VERSION = "0.4"
 CONSISTENCY_PX = 2.0
 """Geometric consistency: largest forward-backward reprojection error (MVS pixels)."""
 CONSISTENCY_DEPTH = 0.03
@@ -74,10 +75,12 @@ class Preset:
     max_features: int
     reproj_px: float = CONSISTENCY_PX
     rel_depth: float = CONSISTENCY_DEPTH
+    geom_iterations: int = 2
+    """Iterations of the geometric PatchMatch pass (0: photometric only)."""
 
 
 PRESETS = {
-    "low": Preset(320, 2, 2, 7, 4, 2, 1, 150, 2048, 1.5, 0.02),
+    "low": Preset(320, 2, 2, 7, 4, 2, 1, 150, 2048, 1.5, 0.02, geom_iterations=1),
     "medium": Preset(480, 2, 3, 9, 5, 3, 2, 300, 4096),
     "high": Preset(1024, 4, 3, 11, 8, 4, 2, 500, 8192),
 }
@@ -97,6 +100,9 @@ class ReconstructParams(Params):
     min_consistent: int | None = Field(None, ge=1, description="neighbour depth maps that "
                                        "must agree with a depth to keep it (default: from "
                                        "--quality)")
+    geom_iterations: int | None = Field(None, ge=0, description="iterations of the "
+                                        "geometric PatchMatch pass, 0 to skip it (default: "
+                                        "from --quality: low 1, medium and high 2)")
     voxel_size: float | None = Field(None, gt=0, description="TSDF voxel size in scene units "
                                      "(default: the depth points' extent / 150, 300, 500)")
 
@@ -136,15 +142,51 @@ def _run_mvs(task: _MvsTask) -> dict[str, float]:
            for v, c in zip(task.sources, task.src_cams, strict=True)]
     res = patchmatch_depth(task.ref_cam, grey_for_matching(color), list(task.src_cams), src,
                            task.depth_range, task.settings)
+    stats = _save_raw(task.out, res, task.depth_range, color=color.astype(np.float16))
+    return {"seconds": time.perf_counter() - t0, **stats}
+
+
+def _save_raw(out: Path, res: dict, depth_range: tuple[float, float], **extra) -> dict:
+    """Write one PatchMatch result (depths beyond the far bound dropped); its coverage."""
     depth = res["depth"]
     raw = depth > 0
-    unresolved = depth > FAR_BOUND * task.depth_range[1]
+    unresolved = depth > FAR_BOUND * depth_range[1]
     depth = np.where(unresolved, 0.0, depth).astype(depth.dtype)
     conf = np.where(unresolved, 0.0, res["confidence"]).astype(res["confidence"].dtype)
-    np.savez(task.out, color=color.astype(np.float16), depth=depth, confidence=conf,
-             normal=res["normal"].astype(np.float16))
-    return {"seconds": time.perf_counter() - t0, "raw_coverage": float(raw.mean()),
-            "far_bound_share": float(unresolved.mean())}
+    np.savez(out, depth=depth, confidence=conf, normal=res["normal"].astype(np.float16),
+             plane_depth=res["plane_depth"], **extra)
+    return {"raw_coverage": float(raw.mean()), "far_bound_share": float(unresolved.mean())}
+
+
+@dataclass(frozen=True)
+class _GeomTask:
+    ref_raw: Path
+    src_raw: tuple[Path, ...]
+    ref_cam: Camera
+    src_cams: tuple[Camera, ...]
+    depth_range: tuple[float, float]
+    settings: PatchMatchSettings
+    out: Path
+
+
+def _run_geom(task: _GeomTask) -> dict[str, float]:
+    """The geometric pass of one view (:func:`patchmatch_depth` with ``init``): its first
+    pass's planes refined against the sources' first-pass depth maps."""
+    from .mvs import grey_for_matching
+
+    t0 = time.perf_counter()
+    with np.load(task.ref_raw) as z:
+        grey = grey_for_matching(z["color"].astype(np.float32))
+        init = (z["plane_depth"], z["normal"].astype(np.float64))
+    greys, deps = [], []
+    for p in task.src_raw:
+        with np.load(p) as z:
+            greys.append(grey_for_matching(z["color"].astype(np.float32)))
+            deps.append(z["plane_depth"])
+    res = patchmatch_depth(task.ref_cam, grey, list(task.src_cams), greys, task.depth_range,
+                           task.settings, init=init, src_depths=deps)
+    stats = _save_raw(task.out, res, task.depth_range)
+    return {"seconds": time.perf_counter() - t0, **stats}
 
 
 @dataclass(frozen=True)
@@ -292,6 +334,9 @@ class CpuReconstructor(Reconstructor):
                             1 + int(math.floor(math.log2(max(1.0, side / 120.0))))))
         settings = PatchMatchSettings(window=preset.window, top_k=preset.top_k,
                                       iterations=preset.iterations, levels=levels,
+                                      geom_iterations=(preset.geom_iterations
+                                                       if params.geom_iterations is None
+                                                       else params.geom_iterations),
                                       seed=ctx.seed)
         ranges, hints = depth_ranges(cams, points)
         from .mvs import select_neighbours
@@ -308,6 +353,20 @@ class CpuReconstructor(Reconstructor):
         t0 = time.perf_counter()
         mvs_stats = ctx.map(_run_mvs, tasks, label="mvs depth maps")
         t_mvs = time.perf_counter() - t0
+        geoms = raws
+        t_geom = 0.0
+        if settings.geom_iterations > 0 and len(views) > 1:
+            geoms = [raw_dir / f"{i:05d}-geom.npz" for i in range(len(views))]
+            gtasks = [_GeomTask(ref_raw=raws[i], src_raw=tuple(raws[j] for j in nbrs[i]),
+                                ref_cam=mvs_cams[i], src_cams=tuple(mvs_cams[j] for j in nbrs[i]),
+                                depth_range=ranges[i], settings=settings, out=geoms[i])
+                      for i in range(len(views))]
+            t0 = time.perf_counter()
+            gstats = ctx.map(_run_geom, gtasks, label="mvs geometric pass")
+            mvs_stats = [{**g, "seconds": m["seconds"] + g["seconds"],
+                          "photometric_coverage": m["raw_coverage"]}
+                         for m, g in zip(mvs_stats, gstats, strict=True)]
+            t_geom = time.perf_counter() - t0
 
         # -- geometric consistency
         min_cons = params.min_consistent or preset.min_consistent
@@ -315,8 +374,8 @@ class CpuReconstructor(Reconstructor):
         mvs_dir = out.staging / MVS_FILE  # type: ignore[operator]
         mvs_dir.mkdir(parents=True, exist_ok=True)
         finals = [mvs_dir / f"{_safe(v.id)}.npz" for v in views]
-        ftasks = [_FilterTask(ref_raw=raws[i], ref_cam=mvs_cams[i],
-                              src_raw=tuple(raws[j] for j in ranked[i]),
+        ftasks = [_FilterTask(ref_raw=geoms[i], ref_cam=mvs_cams[i],
+                              src_raw=tuple(geoms[j] for j in ranked[i]),
                               src_cams=tuple(mvs_cams[j] for j in ranked[i]),
                               min_consistent=min_cons, out=finals[i], view_id=views[i].id,
                               reproj_px=preset.reproj_px, rel_depth=preset.rel_depth)
@@ -386,7 +445,8 @@ class CpuReconstructor(Reconstructor):
                 "depth_extent": extent,
                 "vertices": len(v), "triangles": len(f),
                 "mean_vertex_confidence": float(conf.mean()),
-                "seconds": {"total": seconds, "mvs": t_mvs, "filter": t_filter,
+                "seconds": {"total": seconds, "mvs": t_mvs, "geometric": t_geom,
+                            "filter": t_filter,
                             "fusion": t_fuse},
                 "per_view": per_view, **sfm_info}
         out.metadata["reconstruct"] = json.loads(json.dumps(info, default=float))
