@@ -59,7 +59,10 @@ def _scene(cache: Path, ctx: RunContext, plugins: PluginManager, log) -> tuple[P
             shutil.rmtree(staging, ignore_errors=True)
 
         t0 = time.perf_counter()
-        out = _cached(cache / f"outdoor-{key}-reconstructed", reconstruct)
+        # a new version of the method reconstructs anew
+        version = getattr(rec, "version", "")
+        out = _cached(cache / f"outdoor-{key}-reconstructed{version and '-' + version}",
+                      reconstruct)
         log("reconstructed", out, time.perf_counter() - t0)
         return out, "synthetic street (mvframe synth outdoor), proxy from mvframe reconstruct"
     from .core.example import ExampleRoom

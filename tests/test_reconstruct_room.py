@@ -97,6 +97,29 @@ def test_umeyama_and_ransac_recover_a_similarity():
     assert abs(s - 2.5) < 1e-6 and not inl[3] and inl.sum() == 11
 
 
+def test_alignment_of_a_straight_walk_uses_the_camera_axes():
+    # centres on a line (with centimetre noise) leave the rotation about it free; the
+    # cameras' axes pin it
+    rng = np.random.default_rng(1)
+    line = np.column_stack([np.linspace(0, 10, 15), np.zeros(15), np.zeros(15)])
+    src = line + rng.normal(0, 0.01, line.shape)
+    axes = np.tile(np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]), (15, 1, 1))
+    a = 0.9  # rotation about the walking direction x, then about z
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    Rz = np.array([[np.cos(0.3), -np.sin(0.3), 0], [np.sin(0.3), np.cos(0.3), 0], [0, 0, 1]])
+    R = Rz @ Rx
+    dst = 2.0 * line @ R.T + np.array([3.0, 1.0, 0.0]) + rng.normal(0, 0.02, line.shape)
+    true_axes = axes @ R.T
+    _, R_centres, _, _ = robust_similarity(src, dst, 0.2)
+    s, R_axes, T, inl = robust_similarity(src, dst, 0.2, src_axes=axes, dst_axes=true_axes)
+
+    def angle(Ra):
+        return np.degrees(np.arccos(np.clip((np.trace(Ra.T @ R) - 1) / 2, -1, 1)))
+
+    assert angle(R_centres) > 5  # measured 33 degrees: the roll is a guess from the noise
+    assert angle(R_axes) < 0.5 and abs(s - 2.0) < 0.01 and inl.all()  # measured 0.03
+
+
 # -- bad input: status 2, nothing written ---------------------------------------------------------
 def _run(args, tmp: Path):
     out = tmp / "out"

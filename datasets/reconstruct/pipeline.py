@@ -287,6 +287,7 @@ class CpuReconstructor(Reconstructor):
     per-view depth maps (scene file ``mvs``), all on the CPU."""
 
     name = "cpu"
+    version = VERSION  # of the method: caches of its output (mvframe demo) key on it
     summary = "SfM (pycolmap) + PatchMatch MVS (numba) + TSDF fusion (open3d), CPU only"
     Params = ReconstructParams
 
@@ -538,7 +539,12 @@ class CpuReconstructor(Reconstructor):
         else:
             dst = np.array([scene.view(vid).camera.center for vid in ids])
             thr = 0.05 * max(camera_extent([scene.view(i).camera for i in ids]), 1e-9)
-            s, R, T, inl = robust_similarity(src, dst, thr, seed=ctx.seed)
+            # the cameras' forward and down axes (rows of R) pin the rotation about the
+            # line of a walk's centres
+            axes = np.array([np.asarray(c.R)[[2, 1]] for _, c in reg])
+            true_axes = np.array([np.asarray(scene.view(vid).camera.R)[[2, 1]] for vid in ids])
+            s, R, T, inl = robust_similarity(src, dst, thr, seed=ctx.seed, src_axes=axes,
+                                             dst_axes=true_axes)
         out = scene.derive(staging)
         if placeholder:
             out.metadata.pop("needs_poses", None)

@@ -158,11 +158,17 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.nda
 
 
 def robust_similarity(src: np.ndarray, dst: np.ndarray, threshold: float,
-                      iterations: int = 500, seed: int = 0):
+                      iterations: int = 500, seed: int = 0,
+                      src_axes: np.ndarray | None = None, dst_axes: np.ndarray | None = None):
     """RANSAC over minimal 3-point samples + Umeyama refit on the inliers.
 
     ``src``/``dst`` (N, 3) corresponding camera centres, ``threshold`` the inlier distance
     in ``dst`` units. Returns ``(s, R, T, inliers (N,) bool)``.
+
+    Centres alone leave the rotation about their line free when they are nearly collinear
+    (a walk down a street): given each camera's axes, ``src_axes``/``dst_axes`` (N, K, 3)
+    unit vectors (e.g. forward and down), the final refit also matches, per inlier, the
+    points ``centre + L * axis`` (``L`` the centres' extent, ``L / s`` on the source side).
     """
     n = len(src)
     if n < 3:
@@ -181,6 +187,13 @@ def robust_similarity(src: np.ndarray, dst: np.ndarray, threshold: float,
     if best.sum() < 3:
         best = np.ones(n, bool)
     s, R, T = umeyama(src[best], dst[best])
+    if src_axes is not None and dst_axes is not None:
+        L = max(float(np.linalg.norm(dst[best].max(0) - dst[best].min(0))), threshold)
+        a = np.concatenate([src[best]] + [src[best] + (L / s) * src_axes[best, k]
+                                           for k in range(src_axes.shape[1])])
+        b = np.concatenate([dst[best]] + [dst[best] + L * dst_axes[best, k]
+                                           for k in range(dst_axes.shape[1])])
+        s, R, T = umeyama(a, b)
     err = np.linalg.norm((s * src @ R.T + T) - dst, axis=1)
     return s, R, T, err < threshold
 
