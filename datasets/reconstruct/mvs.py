@@ -83,8 +83,8 @@ def select_neighbours(cameras: list[Camera], depth_hint: np.ndarray, count: int,
     of its pixels, each at ``HINT_FACTORS`` times ``depth_hint[i]`` (a typical scene depth
     per view). A point counts when view j sees it (in front, inside the
     image) with a Gaussian of its triangulation angle (peak at ``best_angle`` degrees, sigma
-    6 below and 18 above, zero under ``min_angle``); the mean is weighted by the cosine
-    between viewing directions (zero beyond 75 degrees). Sampling the whole view, not only
+    6 below and 18 above, zero under ``min_angle``), weighted by the cosine between the
+    viewing directions (zero beyond 75 degrees). Sampling the whole view, not only
     its centre, matters for a camera walking forward: there the centre has no parallax, but
     the facades and the ground at the sides do, seen best from the views behind.
 
@@ -175,7 +175,8 @@ def _cell_samples(cam: Camera, points: np.ndarray, cells: tuple[int, int] = (8, 
 def _greedy_cover(G: np.ndarray, count: int, per_point: int) -> list[int]:
     """Up to ``count`` rows of the score matrix ``G`` (sources, points), each next one the
     row that most raises the sum over the points of each point's ``per_point`` best chosen
-    scores; rows that add nothing are not chosen."""
+    scores (ties, such as rows that raise nothing once every point has its best scores, go
+    to the larger total score); rows that score nowhere are never chosen."""
     chosen: list[int] = []
     best = np.zeros((per_point, G.shape[1]))  # per point, its best chosen scores (descending)
     free = G.any(axis=1)

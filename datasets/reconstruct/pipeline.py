@@ -433,6 +433,8 @@ class CpuReconstructor(Reconstructor):
 
         seconds = time.perf_counter() - t_start
         per_view = {vw.id: {"mvs_coverage": round(s["raw_coverage"], 4),
+                            **({"photometric_coverage": round(s["photometric_coverage"], 4)}
+                               if "photometric_coverage" in s else {}),
                             "far_bound_share": round(s["far_bound_share"], 4),
                             "filtered_coverage": round(fs["coverage"], 4),
                             "seconds": round(s["seconds"], 3)}
