@@ -168,3 +168,42 @@ def test_images_without_shared_features_refused(tmp_path):
     assert "registered 0 of 3" in r.stderr or "registered 1 of 3" in r.stderr
     assert "Try" in r.stderr
     assert not out.exists()
+
+
+def test_sfm_that_bends_the_walk_is_run_again(tmp_path, monkeypatch):
+    """pycolmap's mapping is not the same every run; when the scene has poses to check
+    against, a run that disagrees with them is repeated with the next seed."""
+    from mvframe_datasets.reconstruct import pipeline, sfm
+    from mvframe_datasets.reconstruct.sfm import SfmResult, transform_camera
+
+    scene = make_room_scene(tmp_path / "room", views=8, width=160, height=120)
+    seeds = []
+
+    def fake_run_sfm(image_dir, names, workdir, *, seed=0, **kw):
+        seeds.append(seed)
+        by_view = {v.id: v.camera for v in scene.views}
+        staged = sfm.stage_images(scene.views, tmp_path / f"names-{seed}")
+        cams = {}
+        for k, (name, vid) in enumerate(sorted(staged.items())):
+            # the SfM frame: the scene's scaled by 0.5 (and bent on the first run)
+            c = transform_camera(by_view[vid], 0.5, np.eye(3), np.zeros(3))
+            if seed == 0:
+                a = 0.15 * k
+                Rb = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+                c = c.with_pose(np.asarray(c.R) @ Rb, np.asarray(c.t) + [0.3 * k, 0, 0])
+            cams[name] = c
+        return SfmResult(cameras=cams, points=np.zeros((0, 3)), colors=np.zeros((0, 3)),
+                         total=len(names), reconstruction=None)
+
+    monkeypatch.setattr(sfm, "run_sfm", fake_run_sfm)
+    ctx = RunContext.create(threads=1, quiet=True)
+    try:
+        out, _, info = pipeline.CpuReconstructor()._sfm(
+            tmp_path / "room", scene, ReconstructParams(quality="low", poses="sfm"),
+            pipeline.PRESETS["low"], tmp_path / "staging", ctx)
+    finally:
+        ctx.close()
+    assert seeds == [0, 1] and info["sfm_attempts"] == 2
+    assert info["alignment"]["median_centre_error"] < 1e-6
+    for v in out.views:
+        assert np.allclose(v.camera.center, scene.view(v.id).camera.center, atol=1e-6)

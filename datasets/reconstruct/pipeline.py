@@ -58,6 +58,13 @@ no matching surface (sky, far haze) at the end of the search range, where neighb
 views agree with them and the consistency filter keeps them, as fragments floating in the
 sky."""
 MVS_FILE = "mvs"
+SFM_ATTEMPTS = 3
+"""SfM runs (seeds ``seed``, ``seed + 1``, ...) tried when a scene's own poses are there to
+check against: pycolmap's multi-threaded mapping does not give the same answer every run,
+and now and then bends a straight walk."""
+SFM_MAX_ERROR = 0.02
+"""An SfM run agrees with the scene's poses when, aligned, at least 80 % of its centres lie
+within 5 % of the camera extent and their median error is below this share of it."""
 
 
 @dataclass(frozen=True)
@@ -529,24 +536,40 @@ class CpuReconstructor(Reconstructor):
             c.model_dump(include={"width", "height", "fx", "fy", "cx", "cy"})
             == cams0[0].model_dump(include={"width", "height", "fx", "fy", "cx", "cy"})
             for c in cams0)
-        res = run_sfm(img_dir, sorted(names), work / "colmap", threads=ctx.threads,
-                      max_features=preset.max_features, max_image_size=1600,
-                      matcher=params.matcher, intrinsics=cams0[0] if same else None,
-                      seed=ctx.seed)
-        reg = [(names[n], c) for n, c in res.cameras.items()]
-        ids = [vid for vid, _ in reg]
-        src = np.array([c.center for _, c in reg])
-        if placeholder:  # nothing to align to: SfM's frame becomes the scene's
-            s, R, T, inl = 1.0, np.eye(3), np.zeros(3), np.ones(len(ids), bool)
-        else:
+        best = None
+        for attempt in range(1 if placeholder else SFM_ATTEMPTS):
+            res = run_sfm(img_dir, sorted(names), work / f"colmap-{attempt}",
+                          threads=ctx.threads, max_features=preset.max_features,
+                          max_image_size=1600, matcher=params.matcher,
+                          intrinsics=cams0[0] if same else None, seed=ctx.seed + attempt)
+            reg = [(names[n], c) for n, c in res.cameras.items()]
+            ids = [vid for vid, _ in reg]
+            src = np.array([c.center for _, c in reg])
+            if placeholder:  # nothing to align to: SfM's frame becomes the scene's
+                s, R, T, inl = 1.0, np.eye(3), np.zeros(3), np.ones(len(ids), bool)
+                best = (res, reg, ids, src, s, R, T, inl, 0.0)
+                break
             dst = np.array([scene.view(vid).camera.center for vid in ids])
-            thr = 0.05 * max(camera_extent([scene.view(i).camera for i in ids]), 1e-9)
+            ext = max(camera_extent([scene.view(i).camera for i in ids]), 1e-9)
             # the cameras' forward and down axes (rows of R) pin the rotation about the
             # line of a walk's centres
             axes = np.array([np.asarray(c.R)[[2, 1]] for _, c in reg])
             true_axes = np.array([np.asarray(scene.view(vid).camera.R)[[2, 1]] for vid in ids])
-            s, R, T, inl = robust_similarity(src, dst, thr, seed=ctx.seed, src_axes=axes,
-                                             dst_axes=true_axes)
+            s, R, T, inl = robust_similarity(src, dst, 0.05 * ext, seed=ctx.seed,
+                                             src_axes=axes, dst_axes=true_axes)
+            err = float(np.median(np.linalg.norm(s * src @ R.T + T - dst, axis=1))) / ext
+            if best is None or (inl.sum(), -err) > (best[7].sum(), -best[8]):
+                best = (res, reg, ids, src, s, R, T, inl, err)
+            if inl.mean() >= 0.8 and err <= SFM_MAX_ERROR:
+                break
+            ctx.logger.warning("reconstruct: SfM attempt %d disagrees with the scene's poses "
+                               "(%d of %d views within 5 %% of the camera extent, median "
+                               "centre error %.1f %% of it)%s", attempt + 1, int(inl.sum()),
+                               len(ids), 100 * err,
+                               "; trying another seed" if attempt + 1 < SFM_ATTEMPTS else "")
+        assert best is not None
+        res, reg, ids, src, s, R, T, inl, _ = best
+        dst = np.array([scene.view(vid).camera.center for vid in ids])
         out = scene.derive(staging)
         if placeholder:
             out.metadata.pop("needs_poses", None)
@@ -573,6 +596,7 @@ class CpuReconstructor(Reconstructor):
         resid = np.linalg.norm(s * src @ R.T + T - dst, axis=1)
         info = {"registered": res.registered, "total": res.total,
                 "registered_ratio": res.registered / res.total, "aligned": True,
+                "sfm_attempts": attempt + 1,
                 "alignment": {"scale": s, "inliers": int(inl.sum()),
                               "median_centre_error": float(np.median(resid)),
                               "unregistered": sorted(set(scene.view_ids) - set(ids))}}
