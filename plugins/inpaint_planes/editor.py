@@ -188,6 +188,10 @@ class Inpaint(mvframe.Editor):
         reproj = filled.copy()
         n_reproj = int(ok.sum())
         for res in results:
+            if not res.levels[0].sampled.any():
+                # nothing of the plane was seen around the target: PatchMatch had no
+                # source and its "synthesis" is empty; the membrane fill below does better
+                continue
             on = (vd.plane[rows, cols] == res.plane) & ~filled[rows, cols]
             if not on.any():
                 continue
