@@ -147,9 +147,13 @@ def _run_mvs(task: _MvsTask) -> dict[str, float]:
     color = _load_for_mvs(task.ref, task.ref_cam)
     src = [grey_for_matching(_load_for_mvs(v, c))
            for v, c in zip(task.sources, task.src_cams, strict=True)]
-    res = patchmatch_depth(task.ref_cam, grey_for_matching(color), list(task.src_cams), src,
-                           task.depth_range, task.settings)
-    stats = _save_raw(task.out, res, task.depth_range, color=color.astype(np.float16))
+    grey = grey_for_matching(color)
+    res = patchmatch_depth(task.ref_cam, grey, list(task.src_cams), src, task.depth_range,
+                           task.settings)
+    # the matching image travels with the map: the geometric pass reads it, as a
+    # reference and as a source of its neighbours, instead of converting the colour again
+    stats = _save_raw(task.out, res, task.depth_range, color=color.astype(np.float16),
+                      grey=grey.astype(np.float32))
     return {"seconds": time.perf_counter() - t0, **stats}
 
 
@@ -179,16 +183,14 @@ class _GeomTask:
 def _run_geom(task: _GeomTask) -> dict[str, float]:
     """The geometric pass of one view (:func:`patchmatch_depth` with ``init``): its first
     pass's planes refined against the sources' first-pass depth maps."""
-    from .mvs import grey_for_matching
-
     t0 = time.perf_counter()
     with np.load(task.ref_raw) as z:
-        grey = grey_for_matching(z["color"].astype(np.float32))
+        grey = z["grey"]
         init = (z["plane_depth"], z["normal"].astype(np.float64))
     greys, deps = [], []
     for p in task.src_raw:
         with np.load(p) as z:
-            greys.append(grey_for_matching(z["color"].astype(np.float32)))
+            greys.append(z["grey"])
             deps.append(z["plane_depth"])
     res = patchmatch_depth(task.ref_cam, grey, list(task.src_cams), greys, task.depth_range,
                            task.settings, init=init, src_depths=deps)
@@ -547,7 +549,7 @@ class CpuReconstructor(Reconstructor):
             src = np.array([c.center for _, c in reg])
             if placeholder:  # nothing to align to: SfM's frame becomes the scene's
                 s, R, T, inl = 1.0, np.eye(3), np.zeros(3), np.ones(len(ids), bool)
-                best = (res, reg, ids, src, s, R, T, inl, 0.0)
+                best = (res, reg, ids, src, src, s, R, T, inl, 0.0)
                 break
             dst = np.array([scene.view(vid).camera.center for vid in ids])
             ext = max(camera_extent([scene.view(i).camera for i in ids]), 1e-9)
@@ -558,8 +560,8 @@ class CpuReconstructor(Reconstructor):
             s, R, T, inl = robust_similarity(src, dst, 0.05 * ext, seed=ctx.seed,
                                              src_axes=axes, dst_axes=true_axes)
             err = float(np.median(np.linalg.norm(s * src @ R.T + T - dst, axis=1))) / ext
-            if best is None or (inl.sum(), -err) > (best[7].sum(), -best[8]):
-                best = (res, reg, ids, src, s, R, T, inl, err)
+            if best is None or (inl.sum(), -err) > (best[8].sum(), -best[9]):
+                best = (res, reg, ids, src, dst, s, R, T, inl, err)
             if inl.mean() >= 0.8 and err <= SFM_MAX_ERROR:
                 break
             ctx.logger.warning("reconstruct: SfM attempt %d disagrees with the scene's poses "
@@ -568,8 +570,7 @@ class CpuReconstructor(Reconstructor):
                                len(ids), 100 * err,
                                "; trying another seed" if attempt + 1 < SFM_ATTEMPTS else "")
         assert best is not None
-        res, reg, ids, src, s, R, T, inl, _ = best
-        dst = np.array([scene.view(vid).camera.center for vid in ids])
+        res, reg, ids, src, dst, s, R, T, inl, _ = best
         out = scene.derive(staging)
         if placeholder:
             out.metadata.pop("needs_poses", None)

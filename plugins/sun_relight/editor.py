@@ -123,7 +123,8 @@ class Relight(mvframe.Editor):
         source = source_sun_of(scene, params, ctx)
         from .network import load_weights  # torch: imported on use, not at registration
 
-        model, meta = load_weights(weights_file(params))
+        wfile = weights_file(params)
+        model, meta = load_weights(wfile)
         out = ctx.derive(scene, self.name)
         views = [v for v in scene.views if params.view in (None, v.id)]
         tr = ctx.progress.track("relight", len(views))
@@ -138,7 +139,7 @@ class Relight(mvframe.Editor):
         out.metadata["relight"] = {"source_sun_az_el": [az, el],
                                    "target_sun_az_el": list(parse_az_el(params.sun)),
                                    "cloudiness": params.cloudiness,
-                                   "weights": meta.get("name", str(weights_file(params).name))}
+                                   "weights": meta.get("name", wfile.name)}
         if params.sun_path is not None:
             self._timelapse(scene, out, params, source, model, ctx)
         return out
