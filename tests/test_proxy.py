@@ -112,6 +112,59 @@ def test_threads_give_identical_results():
     assert np.array_equal(a.face, b.face) and np.array_equal(a.t, b.t)
 
 
+def test_direct_embree_agrees_with_embreex():
+    """The direct Embree 4 caster and embreex's own entry point (the fallback) give the same
+    hits, distances and occlusion, t_min and t_max included."""
+    from mvframe.core import _embree
+
+    if _embree._library() is None:
+        pytest.skip("the Embree 4 library shipped with embreex was not found")
+    p = sphere_proxy(1.0, subdivisions=5)
+    rng = np.random.default_rng(4)
+    n = 30_000
+    o = rng.uniform(-3, 3, (n, 3)).astype(np.float32)
+    d = (rng.uniform(-1.3, 1.3, (n, 3)) - o).astype(np.float32)  # most towards the sphere
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    direct = _embree.make_scene(p.vertices, p.faces, backend="embree4")
+    fallback = _embree.make_scene(p.vertices, p.faces, backend="embreex")
+    assert (direct.backend, fallback.backend) == ("embree4", "embreex")
+    order = _embree.ray_order(o, d, p.bounds()[0], p.bounds()[1])
+    assert np.array_equal(np.sort(order), np.arange(n))
+    none = np.zeros(0, np.int64)
+    faces = {}
+    for t_min, sel in ((0.0, none), (0.5, order)):
+        res = []
+        for sc in (direct, fallback):
+            t = np.full(n, np.inf, np.float32)
+            face = np.full(n, -1, np.int32)
+            uv = np.zeros((n, 2), np.float32)
+            half = n // 2  # two calls, as two threads make them
+            sc.intersect(o, d, sel, 0, half, t_min, t, face, uv)
+            sc.intersect(o, d, sel, half, n, t_min, t, face, uv)
+            res.append((t, face, uv))
+        (t0, f0, uv0), (t1, f1, uv1) = res
+        faces[t_min] = f0
+        assert (f0 >= 0).mean() > 0.2
+        assert np.array_equal(f0, f1)
+        hit = f0 >= 0
+        assert np.all(t0[hit] >= t_min) and np.isinf(t0[~hit]).all()
+        np.testing.assert_allclose(t0[hit], t1[hit], rtol=2e-5, atol=1e-5)
+        # the fallback moves the origin by t_min (float32 rounding, ~1e-4 of a 0.06 edge)
+        np.testing.assert_allclose(uv0[hit], uv1[hit], atol=1e-5 if t_min == 0 else 3e-3)
+    t_max = rng.uniform(0.5, 4, n).astype(np.float32)
+    occ = []
+    for sc in (direct, fallback):
+        out = np.zeros(n, bool)
+        sc.occluded(o, d, order, 0, n, 0.1, t_max, out)
+        occ.append(out)
+    assert 0.05 < occ[0].mean() < 0.95
+    assert (occ[0] == occ[1]).mean() > 0.999  # rays ending within float rounding of the surface
+    # through the Proxy (scattered origins: traced in sorted order) the same again
+    assert np.array_equal(p.intersect(o, d).face, faces[0.0])
+    assert np.array_equal(p.intersect(o, d, t_min=0.5).face, faces[0.5])
+    assert np.array_equal(p.occluded(o, d, 0.1, t_max), occ[0])
+
+
 def test_save_load_with_attributes(tmp_path):
     import trimesh
 

@@ -125,8 +125,9 @@ class RaycastParams(Params):
 
 
 class RaycastBenchmark(Benchmark):
-    """Proxy ray casting (embreex, batched, threaded) against open3d's RaycastingScene on
-    the same mesh and rays."""
+    """Proxy ray casting (direct Embree 4, batched, threaded) against open3d's
+    RaycastingScene on the same mesh and rays: scattered random rays (the issue's case) and
+    one camera's rays in pixel order (the common case in mvframe: depth maps)."""
 
     name = "raycast"
     summary = "ray casting throughput: mvframe Proxy vs open3d RaycastingScene"
@@ -136,6 +137,7 @@ class RaycastBenchmark(Benchmark):
     def run(self, scene_path, params: RaycastParams, ctx: RunContext) -> dict[str, Any]:
         import open3d as o3d
 
+        from .camera import Camera
         from .proxy import Proxy
 
         v, f = terrain_mesh(params.triangles, ctx.seed)
@@ -145,11 +147,18 @@ class RaycastBenchmark(Benchmark):
         d = rng.normal(size=(params.rays, 3)).astype(np.float32) * 0.3
         d[:, 2] = -1
         d /= np.linalg.norm(d, axis=1, keepdims=True)
+        # a camera looking down at the terrain with about as many pixels as rays
+        w = int(np.sqrt(params.rays * 4 / 3))
+        cam = Camera.look_at("top", [0.0, -0.4, 1.6], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0],
+                             w, max(1, params.rays // w), 70)
+        c_origin, c_dirs = cam.rays()
+        c_dirs = np.ascontiguousarray(c_dirs.reshape(-1, 3), dtype=np.float32)
 
         proxy = Proxy(v, f, threads=params.threads)
         t0 = time.perf_counter()
-        proxy._embree()
+        backend = proxy._embree().backend
         build_ours = time.perf_counter() - t0
+        proxy.intersect(o[:20000], d[:20000])  # compiles (or loads) the tracing loops
         t0 = time.perf_counter()
         rs = o3d.t.geometry.RaycastingScene(nthreads=params.threads)
         # open3d's stubs omit the defaults of Tensor(np_array, dtype=None, device=None).
@@ -158,32 +167,42 @@ class RaycastBenchmark(Benchmark):
         rays = o3d.core.Tensor(np.concatenate([o, d], axis=1))  # type: ignore[call-overload]
         rs.cast_rays(rays[:1], nthreads=params.threads)  # builds its BVH
         build_o3d = time.perf_counter() - t0
-        # Alternate the two so that load from other processes hits both alike; best of N.
-        mine, other = [], []
-        for _ in range(params.repeats):
-            t0 = time.perf_counter()
-            hits = proxy.intersect(o, d)
-            mine.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            ans = rs.cast_rays(rays, nthreads=params.threads)
-            other.append(time.perf_counter() - t0)
-        ours, theirs = min(mine), min(other)
-        t_o3d = ans["t_hit"].numpy()
-        both = hits.hit & np.isfinite(t_o3d)
-        agree = float((hits.hit == np.isfinite(t_o3d)).mean())
-        max_dt = float(np.abs(hits.t[both] - t_o3d[both]).max()) if both.any() else 0.0
-        n = params.rays
+        c_rays = o3d.core.Tensor(np.concatenate(  # type: ignore[call-overload]
+            [np.broadcast_to(c_origin.astype(np.float32), c_dirs.shape), c_dirs], axis=1))
+
+        results: dict[str, dict[str, Any]] = {}
+        for case, ours_fn, theirs_rays in (
+                ("random", lambda: proxy.intersect(o, d), rays),
+                ("camera", lambda: proxy.intersect(c_origin, c_dirs), c_rays)):
+            # Alternate the two so that load from other processes hits both alike; best of N.
+            mine, other = [], []
+            for _ in range(params.repeats):
+                t0 = time.perf_counter()
+                hits = ours_fn()
+                mine.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                ans = rs.cast_rays(theirs_rays, nthreads=params.threads)
+                other.append(time.perf_counter() - t0)
+            ours, theirs = min(mine), min(other)
+            t_o3d = ans["t_hit"].numpy()
+            both = hits.hit & np.isfinite(t_o3d)
+            n = len(t_o3d)
+            suffix = "" if case == "random" else "_camera_rays"
+            results["proxy" + suffix] = {
+                "rays_per_second": n / ours, "seconds": ours,
+                "hit_agreement": float((hits.hit == np.isfinite(t_o3d)).mean()),
+                "max_t_difference": (float(np.abs(hits.t[both] - t_o3d[both]).max())
+                                     if both.any() else 0.0)}
+            results["open3d_raycasting_scene" + suffix] = {"rays_per_second": n / theirs,
+                                                           "seconds": theirs}
+        results["proxy"].update(build_seconds=build_ours, peak_memory_mb=peak_memory_mb())
+        results["open3d_raycasting_scene"]["build_seconds"] = build_o3d
         return {
-            "scene": f"terrain {len(f)} triangles, {n} rays",
-            "ours": "proxy_embreex",
-            "results": {
-                "proxy_embreex": {"rays_per_second": n / ours, "seconds": ours,
-                                  "build_seconds": build_ours, "hit_agreement": agree,
-                                  "max_t_difference": max_dt,
-                                  "peak_memory_mb": peak_memory_mb()},
-                "open3d_raycasting_scene": {"rays_per_second": n / theirs, "seconds": theirs,
-                                            "build_seconds": build_o3d},
-            },
+            "scene": f"terrain {len(f)} triangles, {params.rays} random rays and a "
+                     f"{cam.width}x{cam.height} camera",
+            "backend": backend,
+            "ours": "proxy",
+            "results": results,
         }
 
 

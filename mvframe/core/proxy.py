@@ -1,7 +1,8 @@
 """The Proxy: approximate scene geometry (a triangle mesh) and its ray caster.
 
-The ray caster is Embree (through embreex), built lazily on first use, fed in batches from
-a thread pool (embreex releases the GIL, so threads scale). Per-view depth and normal maps,
+The ray caster is Embree 4 (the library embreex ships, called directly: see ``_embree``),
+built lazily on first use, fed in batches from a thread pool (the tracing loops run without
+the GIL, so threads scale). Per-view depth and normal maps,
 occlusion (shadow-ray) queries and visibility tests are built on :meth:`Proxy.intersect`
 and :meth:`Proxy.occluded`.
 """
@@ -19,8 +20,10 @@ import numpy as np
 from .camera import Camera
 from .errors import SceneFormatError
 
-#: Rays per embreex call; large enough to amortise the call, small enough to spread.
+#: Rays per traced batch; large enough to amortise the call, small enough to spread.
 RAY_BATCH = 65536
+#: Scattered rays are sorted for coherence from this many on (below, sorting costs more).
+ORDER_MIN_RAYS = 16384
 
 
 @dataclass
@@ -85,6 +88,7 @@ class Proxy:
         self._scene = None
         self._lock = threading.Lock()
         self._face_normals: np.ndarray | None = None
+        self._bounds: np.ndarray | None = None
 
     def __getstate__(self):
         # the Embree scene and the lock are rebuilt on the other side (process / Ray
@@ -168,15 +172,13 @@ class Proxy:
 
     # -- ray casting -------------------------------------------------------------------------
     def _embree(self):
+        """The ray-casting scene (built on first use; see :mod:`mvframe.core._embree`)."""
         if self._scene is None:
             with self._lock:
                 if self._scene is None:
-                    from embreex import rtcore_scene as rtcs
-                    from embreex.mesh_construction import TriangleMesh
+                    from ._embree import make_scene
 
-                    scene = rtcs.EmbreeScene()
-                    TriangleMesh(scene, self.vertices[self.faces].astype(np.float32))
-                    self._scene = scene
+                    self._scene = make_scene(self.vertices, self.faces, self.threads)
         return self._scene
 
     def _batches(self, n: int):
@@ -197,38 +199,46 @@ class Proxy:
         with ThreadPoolExecutor(threads) as ex:
             list(ex.map(fn, batches))
 
+    @staticmethod
+    def _rays(origins, directions):
+        d = np.ascontiguousarray(np.asarray(directions, dtype=np.float32).reshape(-1, 3))
+        o = np.asarray(origins, dtype=np.float32)
+        if o.shape == (3,):
+            o = o.reshape(1, 3)
+        else:
+            o = np.ascontiguousarray(np.broadcast_to(o, d.shape))
+        return o, d
+
+    def _order(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """The order to trace the rays in: rays from one shared origin (a camera's, in pixel
+        order) are coherent already; scattered rays are sorted by where they enter the
+        mesh's bounding box (empty: as given)."""
+        if len(origins) == 1 or len(directions) < ORDER_MIN_RAYS:
+            return np.zeros(0, dtype=np.int64)
+        from ._embree import ray_order
+
+        if self._bounds is None:
+            self._bounds = self.bounds()
+        return ray_order(origins, directions, self._bounds[0], self._bounds[1])
+
     def intersect(self, origins: np.ndarray, directions: np.ndarray,
                   t_min: float = 0.0) -> Hits:
-        """First hits of rays (N, 3) origins and (N, 3) directions (any length; t is in units
-        of the direction's length). An origin of shape (3,) is shared by all rays."""
-        directions = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
+        """First hits beyond ``t_min`` of rays (N, 3) origins and (N, 3) directions (any
+        length; t is in units of the direction's length). An origin of shape (3,) is shared
+        by all rays."""
+        origins, directions = self._rays(origins, directions)
         n = len(directions)
-        origins = np.broadcast_to(np.asarray(origins, dtype=np.float32), (n, 3))
         scene = self._embree()
         t = np.full(n, np.inf, dtype=np.float32)
         face = np.full(n, -1, dtype=np.int32)
         uv = np.zeros((n, 2), dtype=np.float32)
+        order = self._order(origins, directions)
 
         def run(s: slice) -> None:
-            o = np.ascontiguousarray(origins[s])
-            d = np.ascontiguousarray(directions[s])
-            if t_min > 0:
-                o = o + d * np.float32(t_min)
-            r = scene.run(o, d, output=1)
-            prim = r["primID"]
-            miss = prim < 0
-            face[s] = prim
-            tf = r["tfar"]
-            if t_min > 0:
-                tf += np.float32(t_min)
-            tf[miss] = np.inf
-            t[s] = tf
-            uv[s, 0] = r["u"]
-            uv[s, 1] = r["v"]
+            scene.intersect(origins, directions, order, s.start, s.stop, t_min, t, face, uv)
 
         if n:
             self._map(run, n)
-        face[face < 0] = -1
         return Hits(t=t, face=face, uv=uv, _face_normals=self.face_normals,
                     _directions=directions)
 
@@ -239,25 +249,16 @@ class Proxy:
         Shadow rays: origins at surface points, directions towards the light. ``t_min``
         (an offset along the ray) avoids self-intersection.
         """
-        directions = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
+        origins, directions = self._rays(origins, directions)
         n = len(directions)
-        origins = np.broadcast_to(np.asarray(origins, dtype=np.float32), (n, 3))
-        tmax = np.broadcast_to(np.asarray(t_max, dtype=np.float32), (n,))
+        tmax = np.asarray(t_max, dtype=np.float32).reshape(-1)
+        tmax = tmax if len(tmax) == 1 else np.ascontiguousarray(np.broadcast_to(tmax, (n,)))
         scene = self._embree()
         out = np.zeros(n, dtype=bool)
+        order = self._order(origins, directions)
 
         def run(s: slice) -> None:
-            o = np.ascontiguousarray(origins[s] + directions[s] * np.float32(t_min))
-            d = np.ascontiguousarray(directions[s])
-            tm = tmax[s]
-            if np.all(np.isinf(tm)):
-                r = scene.run(o, d, query="OCCLUDED")
-                out[s] = r >= 0
-            else:
-                dist = np.where(np.isfinite(tm), np.maximum(tm - t_min, 0), 1e30)
-                r = scene.run(o, d, dists=np.ascontiguousarray(dist, dtype=np.float32),
-                              query="OCCLUDED")
-                out[s] = r >= 0
+            scene.occluded(origins, directions, order, s.start, s.stop, t_min, tmax, out)
 
         if n:
             self._map(run, n)
