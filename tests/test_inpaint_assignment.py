@@ -65,3 +65,94 @@ def test_greedy_search_respects_intersections():
     labels, energy = asg._greedy_search(e_z, nb, 1000)
     # z1 prefers plane 2 but must be in {0,1} & {1,2} = plane 1 next to z0 = 0 and z2 = 2
     assert labels.tolist() == [0, 1, 2] and energy == 5.0
+
+
+def test_near_parallel_facades_keep_their_zones():
+    """Two walls 10 degrees apart (parallel for eq. 3.4's 15 degrees: one facade that bends)
+    meet the ground along two lines that cross in the image. With
+    C(z_i, z_j) of eq. 3.5 the two planes of each line only, the zone above both lines
+    could only be the ground: the walls would be labelled ground. ``bends`` finds that the
+    two walls meet, and lets them stand in for each other."""
+    k = np.tan(np.radians(10))
+    ground = (np.array([[-20, -5, 0], [20, -5, 0], [20, 6 + 20 * k, 0], [-20, 6 + 20 * k, 0.0]]),
+              np.array([[0, 1, 2], [0, 2, 3]]))
+    wall_a = (np.array([[-20, 6, 0], [0, 6, 0], [0, 6, 8], [-20, 6, 8.0]]),
+              np.array([[0, 2, 1], [0, 3, 2]]))
+    wall_b = (np.array([[0, 6, 0], [20, 6 + 20 * k, 0], [20, 6 + 20 * k, 8], [0, 6, 8.0]]),
+              np.array([[0, 2, 1], [0, 3, 2]]))
+    v, f, off = [], [], 0
+    for pv, pf in (ground, wall_a, wall_b):
+        v.append(pv)
+        f.append(pf + off)
+        off += len(pv)
+    proxy = Proxy(np.concatenate(v), np.concatenate(f))
+    rng = np.random.default_rng(1)
+    n = 3000
+    gp = np.column_stack([rng.uniform(-20, 20, n), rng.uniform(-5, 6 + 20 * k, n), np.zeros(n)])
+    gp = gp[gp[:, 1] < 6 + np.maximum(gp[:, 0], 0) * k]  # the ground ends at the walls
+    ap = np.column_stack([rng.uniform(-20, 0, n), np.full(n, 6.0), rng.uniform(0, 8, n)])
+    bx = rng.uniform(0, 20, n)
+    bp = np.column_stack([bx, 6 + bx * k, rng.uniform(0, 8, n)])
+    nb = np.array([np.sin(np.radians(10)), -np.cos(np.radians(10)), 0])
+    planes = [pl.Plane(np.array([0, 0, 1.0]), 0.0, gp),
+              pl.Plane(np.array([0, -1.0, 0]), -6.0, ap),
+              pl.Plane(nb, float(nb @ [0, 6, 0]), bp)]
+    pl.orient_bases(planes, np.array([0, 0, 1.0]))
+    lines = asg.intersection_lines(planes, near=0.5)
+    assert sorted((ln.a, ln.b) for ln in lines) == [(0, 1), (0, 2)]
+    cam = Camera.look_at("c", [0.0, -4, 1.6], [0.0, 6, 1.0], [0, 0, 1], 160, 120, 90)
+    depth = proxy.render_depth(cam)
+    depth = np.where(np.isfinite(depth), depth, 0)
+    same = asg.bends(planes, near=0.5)
+    assert same.tolist() == [[True, False, False], [False, True, True], [False, True, True]]
+    none = np.zeros(depth.shape, bool)
+    res = asg.assign_view(planes, lines, cam, depth, none, 0.05, same=same)
+    strict = asg.assign_view(planes, lines, cam, depth, none, 0.05)
+    assert len(res.lines) == 2
+    o, d = cam.rays()
+    X = o + d * (depth / (d @ cam.R[2]))[..., None]
+    seen = depth > 0
+    wall = seen & (X[..., 2] > 0.05)
+    floor = seen & (X[..., 2] < 1e-3)
+    assert wall.sum() > 1000 and floor.sum() > 1000
+    assert np.isin(res.plane[wall], [1, 2]).mean() > 0.95
+    assert (res.plane[floor] == 0).mean() > 0.95
+    assert np.isin(strict.plane[wall], [1, 2]).mean() < 0.05  # eq. 3.5 as written
+
+
+def test_ground_without_proxy_depth_is_sampled_within_support():
+    """A view provides ground pixels that have no proxy depth (a road the MVS left empty)
+    when the assignment gives them to the ground; the wall only inside its inliers' hull
+    (sky above it stays out)."""
+    from mvframe_inpaint_planes.extents import ViewData
+    from mvframe_inpaint_planes.rectified import Settings, plane_support, sample_sources
+    from mvframe_inpaint_planes.rectify import RectifiedGrid
+
+    full, background, planes = corner_scene()
+    cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
+    depth = background.render_depth(cam)
+    depth = np.where(np.isfinite(depth), depth, 0)
+    o, d = cam.rays()
+    X = o + d * (depth / (d @ cam.R[2]))[..., None]
+    road = (depth > 0) & (np.abs(X[..., 2]) < 1e-3)
+    no_road = np.where(road, 0.0, depth)  # the MVS found nothing on the ground
+    lines = asg.intersection_lines(planes, near=0.5)
+    label = asg.assign_view(planes, lines, cam, no_road, np.zeros(road.shape, bool), 0.05).plane
+    assert (label[road] == 0).mean() > 0.99  # the zone carries the road to the ground
+    image = np.full((120, 160, 3), 0.3, np.float32)
+    settings = Settings(alpha=0.3)
+    ground = RectifiedGrid.covering(planes[0], np.array([-6.0, -1.0]), np.array([6.0, 5.0]), 0.1)
+    views = {"c": ViewData(cam, no_road, np.zeros(road.shape, bool), label, _srgb=image)}
+    colours, costs, _ = sample_sources(ground, views, settings, 0)
+    assert len(colours) == 1 and np.isfinite(costs[0]).mean() > 0.3
+    # with depth, the same pixels cost less (D_M ~ 0 instead of alpha)
+    views["c"] = ViewData(cam, depth, np.zeros(road.shape, bool), label, _srgb=image)
+    _, costs_d, _ = sample_sources(ground, views, settings, 0)
+    both = np.isfinite(costs[0]) & np.isfinite(costs_d[0])
+    assert both.mean() > 0.3 and np.all(costs_d[0][both] < costs[0][both])
+    # the wall's support: its inliers span z in [0, 8]; above, no support
+    wall = RectifiedGrid.covering(planes[1], np.array([-5.0, -2.0]), np.array([5.0, 12.0]), 0.5)
+    sup = plane_support(wall)
+    height = wall.world(wall.pixel_centres())[..., 2]
+    assert sup[(height > 0.5) & (height < 7.5)].all() and not sup[height > 8.5].any()
+    assert plane_support(ground).all()

@@ -41,6 +41,25 @@ def test_clustering_merges_nearby_parallel_planes():
     assert pl.plane_distance(np.array([0, 0, 1.0]), 0, np.array([0, 0, 1.0]), 0.5, 0.3) == np.inf
 
 
+def test_clustering_merges_a_run_of_close_setbacks():
+    """Facades at setbacks 6.0, 6.07, 6.28 and 5.8 m: complete linkage alone keeps the
+    run's ends (48 cm apart) in different clusters although each cluster's plane is within
+    alpha of the next (street16: three facade planes 7 and 28 cm apart); the second pass
+    merges them, keeping the best-supported plane. A wall 1 m behind stays apart."""
+    offsets = (6.0, 6.07, 6.28, 5.8, 7.3)
+    sizes = (400, 300, 200, 150, 250)
+    n = np.array([0, -1.0, 0])
+    raw, start = [], 0
+    for d, k in zip(offsets, sizes, strict=True):
+        raw.append((n, -d, np.arange(start, start + k)))
+        start += k
+    pts = np.zeros((start, 3))
+    merged = pl.cluster_planes(raw, pts, alpha=0.3)
+    assert sorted(len(m[2]) for m in merged) == [250, 1050]
+    big = max(merged, key=lambda m: len(m[2]))
+    assert big[1] == -6.0  # the plane of the best-supported member
+
+
 def test_ransac_finds_planes_in_noise():
     rng = np.random.default_rng(3)
     a = np.column_stack([rng.uniform(-1, 1, (2000, 2)), rng.normal(0, 0.002, 2000)])

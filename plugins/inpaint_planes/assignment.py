@@ -40,14 +40,9 @@ class Assignment:
     lines: list[Line3D]
 
 
-def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
-                       max_points: int = 4000, seed: int = 0) -> list[Line3D]:
-    """3D intersection lines of plane pairs that meet where both have support.
-
-    A pair is kept when it is not near-parallel and the line passes within ``near`` of
-    both planes' inlier points, so lines of planes that never meet in the scene do not
-    cut images needlessly.
-    """
+def _meeting_lines(planes: list[Plane], near: float, max_points: int, seed: int):
+    """(i, j, Line3D) for every non-parallel plane pair whose intersection line passes
+    within ``near`` of both planes' inlier points (where the two really meet)."""
     rng = np.random.default_rng(seed)
     sub = []
     for p in planes:
@@ -55,14 +50,13 @@ def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float
         if len(pts) > max_points:
             pts = pts[rng.choice(len(pts), max_points, replace=False)]
         sub.append(pts)
-    cos_par = np.cos(np.radians(parallel_degrees))
-    lines = []
+    out = []
     for i in range(len(planes)):
         for j in range(i + 1, len(planes)):
             ni, nj = planes[i].normal, planes[j].normal
-            if abs(ni @ nj) > cos_par:
-                continue
             direction = np.cross(ni, nj)
+            if np.linalg.norm(direction) < 1e-6:
+                continue
             direction /= np.linalg.norm(direction)
             A = np.stack([ni, nj, direction])
             point = np.linalg.solve(A, [planes[i].d, planes[j].d, 0.0])
@@ -72,8 +66,41 @@ def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float
                 return np.linalg.norm(r - np.outer(r @ direction, direction), axis=1).min()
 
             if gap(sub[i]) < near and gap(sub[j]) < near:
-                lines.append(Line3D(i, j, point, direction))
-    return lines
+                out.append((i, j, Line3D(i, j, point, direction)))
+    return out
+
+
+def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
+                       max_points: int = 4000, seed: int = 0) -> list[Line3D]:
+    """3D intersection lines of plane pairs that meet where both have support.
+
+    A pair is kept when it is not near-parallel and the line passes within ``near`` of
+    both planes' inlier points, so lines of planes that never meet in the scene do not
+    cut images needlessly.
+    """
+    cos_par = np.cos(np.radians(parallel_degrees))
+    return [ln for i, j, ln in _meeting_lines(planes, near, max_points, seed)
+            if abs(planes[i].normal @ planes[j].normal) <= cos_par]
+
+
+def bends(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
+          max_points: int = 4000, seed: int = 0) -> np.ndarray:
+    """(P, P) bool: the plane itself, and near-parallel planes that meet (one facade that
+    bends by less than ``parallel_degrees``, which eq. 3.4 already counts as one).
+
+    Their common line is not drawn (it would cut a wall into slivers), but each cuts the
+    ground along its own line; where the two ground lines cross in an image, the strict
+    C(z_i, z_j) of eq. 3.5 leaves only the ground for the zone above both (street16: every
+    pixel of every view on the ground). :func:`assign_view` lets such planes stand in for
+    each other in C. Parallel planes that do not meet (the two sides of a street, walls
+    metres apart) stay distinct.
+    """
+    same = np.eye(len(planes), dtype=bool)
+    cos_par = np.cos(np.radians(parallel_degrees))
+    for i, j, _ in _meeting_lines(planes, near, max_points, seed):
+        if abs(planes[i].normal @ planes[j].normal) > cos_par:
+            same[i, j] = same[j, i] = True
+    return same
 
 
 def image_line(camera: mvframe.Camera, line: Line3D) -> np.ndarray:
@@ -128,11 +155,13 @@ def pixel_planes(planes: list[Plane], camera: mvframe.Camera, depth: np.ndarray,
 
 def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera,
                 depth: np.ndarray, target: np.ndarray, tolerance: float,
-                parallel_degrees: float = 15.0, node_budget: int = 20000) -> Assignment:
+                parallel_degrees: float = 15.0, node_budget: int = 20000,
+                same: np.ndarray | None = None) -> Assignment:
     """Assign every pixel of one view to a plane (eq. 3.4-3.6).
 
     ``depth`` (H, W) proxy z-depth (0: empty), ``target`` (H, W) bool pixels to inpaint
-    (excluded from the compactness counts: only source pixels vote).
+    (excluded from the compactness counts: only source pixels vote); ``same`` (P, P) bool
+    planes that stand in for each other in eq. 3.5's C (:func:`bends`; default: none).
     """
     h, w = depth.shape
     code, crossing = zone_codes(camera, lines)
@@ -162,7 +191,9 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
             x = int(codes[zi] ^ codes[zj])
             if x and x & (x - 1) == 0:
                 ln = crossing[x.bit_length() - 1]
-                allowed[(int(zi), int(zj))] = {ln.a, ln.b}
+                allowed[(int(zi), int(zj))] = (
+                    {ln.a, ln.b} if same is None
+                    else set(np.flatnonzero(same[ln.a] | same[ln.b]).tolist()))
     neighbours: dict[int, list[tuple[int, set[int]]]] = {z: [] for z in range(nz)}
     for (zi, zj), C in allowed.items():
         neighbours[zi].append((zj, C))

@@ -12,7 +12,7 @@ from pydantic import Field, model_validator
 import mvframe
 
 from . import clusters, poisson, resampling, selection
-from .assignment import assign_view, intersection_lines
+from .assignment import assign_view, bends, intersection_lines
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import Plane, estimate_planes
 from .proxyfill import clean_proxy, fill_holes
@@ -101,6 +101,7 @@ class Inpaint(mvframe.Editor):
         settings = self._settings(scene, params)
         near = settings.alpha
         lines = intersection_lines(planes, near=near)
+        same = bends(planes, near=near)
         cleaned = clean_proxy(scene, masks, ctx)
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
@@ -110,7 +111,7 @@ class Inpaint(mvframe.Editor):
                  "membrane_pixels": 0}
         for members in order:
             vids = [scene.views[i].id for i in members]
-            views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines,
+            views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines, same,
                                           settings.alpha, ctx)
                      for vid in vids}
             regions = [r for vid in vids
@@ -157,13 +158,13 @@ class Inpaint(mvframe.Editor):
                         metres_per_unit=metric if metric else 30.0 / ext,
                         alpha=0.3 / metric if metric else 0.01 * ext)
 
-    def _view_data(self, scene, vid, mask, planes, lines, tol, ctx) -> ViewData:
+    def _view_data(self, scene, vid, mask, planes, lines, same, tol, ctx) -> ViewData:
         v = scene.view(vid)
         depth = ctx.buffers().get("depth", scene, v).data[..., 0]
         target = mask if mask is not None else np.zeros(depth.shape, bool)
         # source pixels vote for the closest plane within tol = alpha (planes merged by
         # eq. 3.1 gather surfaces up to alpha apart, e.g. facades with different setbacks)
-        plane = assign_view(planes, lines, v.camera, depth, target, tol).plane
+        plane = assign_view(planes, lines, v.camera, depth, target, tol, same=same).plane
         return ViewData(v.camera, depth, target, plane, view=v)
 
     def _write_back(self, out, vid, vd: ViewData, planes: list[Plane],

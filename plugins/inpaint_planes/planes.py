@@ -151,7 +151,8 @@ def cluster_planes(planes, points: np.ndarray, alpha: float,
                    max_angle_degrees: float = 10.0) -> list[tuple[np.ndarray, float, np.ndarray]]:
     """Hierarchical (complete-linkage) clustering of planes with the distance of eq. 3.1,
     cut where normals differ by more than ``max_angle_degrees``; each cluster takes the
-    plane of its best-supported member and the support of all."""
+    plane of its best-supported member and the support of all; clusters whose planes are
+    still within the cut of each other are then merged."""
     if len(planes) <= 1:
         return list(planes)
     from scipy.cluster.hierarchy import fcluster, linkage
@@ -175,6 +176,24 @@ def cluster_planes(planes, points: np.ndarray, alpha: float,
         # would put e.g. a road and its 15 cm kerb on a plane matching neither)
         n, d, _ = max(members, key=lambda m: len(m[2]))
         out.append((n, d, idx))
+    # Complete linkage splits a run of planes at close offsets (facades at setbacks 20 cm
+    # apart: the run's ends are more than alpha apart) into clusters whose own planes are
+    # within eq. 3.1 of each other (street16: three facade clusters 7 and 28 cm apart, whose
+    # near-coincident ground lines then cut the zones of 3.3.2 into slivers). Merge those,
+    # closest first, each keeping the plane of its better-supported side.
+    while len(out) > 1:
+        best = None
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                dist = plane_distance(out[i][0], out[i][1], out[j][0], out[j][1], alpha)
+                if dist <= cut and (best is None or dist < best[0]):
+                    best = (dist, i, j)
+        if best is None:
+            break
+        _, i, j = best
+        keep = out[i] if len(out[i][2]) >= len(out[j][2]) else out[j]
+        out[i] = (keep[0], keep[1], np.concatenate([out[i][2], out[j][2]]))
+        del out[j]
     out.sort(key=lambda p: -len(p[2]))
     return out
 

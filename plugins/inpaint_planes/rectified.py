@@ -88,10 +88,14 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
 
     A view provides a grid pixel when the image pixel it lands on is a source pixel
     assigned to this plane (3.3.2) and not a target, and the proxy point there is within
-    5 alpha of the plane point (not another object in front)."""
+    5 alpha of the plane point (not another object in front). Where the proxy has no depth
+    at all (textureless road, a hole of the MVS), the pixel-plane assignment alone decides,
+    inside the plane's support (:func:`plane_support`), with D_M taken as alpha: such
+    samples are used where no view with depth provides the pixel."""
     h, w = grid.height, grid.width
     colours, costs, areas = [], [], []
     X = grid.world(grid.pixel_centres())
+    support = plane_support(grid)
     for vd in views.values():
         cam = vd.camera
         uv, z = cam.project(X)
@@ -105,8 +109,12 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
         dm = np.abs(z - d) / np.maximum(z, 1e-9) * np.linalg.norm(X - cam.center, axis=-1)
         # the thesis weighs D_M in the cost only; points far off the plane (another object
         # in front, > 5 alpha) are not the plane at all
-        ok = inside & (d > 0) & ~vd.target[row, col] & (dm < 5 * settings.alpha)
-        ok &= vd.plane[row, col] == plane_index
+        mine = inside & ~vd.target[row, col] & (vd.plane[row, col] == plane_index)
+        no_depth = ~(np.isfinite(d) & (d > 0))
+        ok = mine & ~no_depth & (dm < 5 * settings.alpha)
+        free = mine & no_depth & support
+        ok |= free
+        dm = np.where(free, settings.alpha, dm)
         if not ok.any():
             continue
         H = grid.homography_to(cam)
@@ -132,6 +140,26 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
         return (np.zeros((0, h, w, 3), np.float32), np.zeros((0, h, w), np.float32),
                 np.zeros((0, h, w), np.float32))
     return np.stack(colours), np.stack(costs), np.stack(areas)
+
+
+def plane_support(grid: RectifiedGrid) -> np.ndarray:
+    """Grid pixels (h, w) bool where the plane may extend without proxy depth: all of the
+    ground (it runs on under the cameras up to the horizon), the convex hull of the inlier
+    points of any other plane (so that sky beyond a facade's top is not taken for it)."""
+    plane = grid.plane
+    if plane.is_ground:
+        return np.ones((grid.height, grid.width), bool)
+    if len(plane.points) < 3:
+        return np.zeros((grid.height, grid.width), bool)
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+    ab = plane.to_plane_coords(plane.points)
+    try:
+        tri = Delaunay(ab[ConvexHull(ab).vertices])
+    except QhullError:  # collinear support
+        return np.zeros((grid.height, grid.width), bool)
+    q = plane.to_plane_coords(grid.world(grid.pixel_centres()))
+    return (tri.find_simplex(q.reshape(-1, 2)) >= 0).reshape(grid.height, grid.width)
 
 
 def target_resolution(grid: RectifiedGrid, views: dict[str, ViewData]) -> np.ndarray:
