@@ -1,6 +1,7 @@
 """Planes of inpaint_planes (thesis 3.3.1) on the example room, whose planes are known."""
 
 import numpy as np
+import pytest
 
 from mvframe import Scene
 from mvframe_inpaint_planes import planes as pl
@@ -80,3 +81,30 @@ def test_image_basis_eq_3_3(room):
     o, d = cam.rays(uv)
     X = o + d * p.intersect_rays(o, d)[..., None]
     np.testing.assert_allclose(uv + ui, cam.project(X + [1, 0, 0])[0], atol=1e-9)
+
+
+def test_ground_extent_reaches_the_cameras():
+    """E_g stays within the plane's support; the ground's support includes the cameras it
+    runs on under, so a road the MVS left without depth (no inliers between the cameras
+    and the cars) is still a source."""
+    from mvframe_inpaint_planes.extents import Group, Region, set_extents
+
+    rng = np.random.default_rng(0)
+    inliers = np.column_stack([rng.uniform(-10, 10, 500), rng.uniform(4, 9, 500), np.zeros(500)])
+    ground = pl.Plane(np.array([0, 0, 1.0]), 0.0, inliers)
+    pl.orient_bases([ground], np.array([0, 0, 1.0]))
+    car = np.column_stack([rng.uniform(-1, 1, 200), rng.uniform(3, 5, 200), np.zeros(200)])
+    region = Region("v", 0, np.zeros((200, 2), int), ground.to_plane_coords(car),
+                    np.zeros(200, bool), np.full(200, 0.01))
+    centres = np.array([[x, -2.0, 1.6] for x in (-4.0, 0.0, 4.0)])
+    nearest = []
+    for c in (None, centres):
+        g = Group(0, [region])
+        set_extents([g], [ground], centres=c)
+        e = g.global_extent
+        corners = np.array([[e[0], e[1]], [e[2], e[1]], [e[0], e[3]], [e[2], e[3]]])
+        nearest.append(ground.from_plane_coords(corners)[:, 1].min())  # world y
+    # without the cameras E_g ends at the target's near edge (the inliers start beyond it)
+    assert nearest[0] == pytest.approx(car[:, 1].min(), abs=0.05)
+    # with them it takes the margin on the cameras' side: half the target's size, and more
+    assert nearest[1] < car[:, 1].min() - 0.9

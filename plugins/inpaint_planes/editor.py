@@ -119,7 +119,8 @@ class Inpaint(mvframe.Editor):
             cell = 4 * max(1e-6, min((np.nanmin(r.footprint) for r in regions),
                                      default=1e-3))
             groups = group_regions(regions, cell)
-            set_extents(groups, planes)
+            set_extents(groups, planes,
+                        centres=np.array([views[v].camera.center for v in vids]))
             results = [inpaint_group(g, planes, views, settings) for g in groups]
             stats["groups"] += len(groups)
             sources = {vid: Source(vid, vd.camera, cleaned_depth(cleaned, vd.camera),

@@ -175,8 +175,14 @@ def _box(ab: np.ndarray) -> np.ndarray:
     return np.concatenate([ab.min(axis=0), ab.max(axis=0)])
 
 
-def set_extents(groups: list[Group], planes: list[Plane], source_margin: float = 0.5) -> None:
-    """E_i, E_t, E_g and P_min of every group (3.4.1.1-3.4.1.2)."""
+def set_extents(groups: list[Group], planes: list[Plane], source_margin: float = 0.5,
+                centres: np.ndarray | None = None) -> None:
+    """E_i, E_t, E_g and P_min of every group (3.4.1.1-3.4.1.2).
+
+    E_g stays within the plane's support: the box of its inliers, and for the ground also
+    the camera ``centres`` (N, 3) it runs on under (the MVS leaves dark road without depth,
+    so the ground's inliers alone can stop short of the road in front of the cameras).
+    """
     for g in groups:
         ab_all = np.concatenate([r.ab for r in g.regions])
         ab_i = np.concatenate([r.ab[~r.reprojectable] for r in g.regions])
@@ -187,7 +193,11 @@ def set_extents(groups: list[Group], planes: list[Plane], source_margin: float =
         # plane's support ends on one side, the other side gets the rest
         core = g.inpainting_extent if g.inpainting_extent is not None else g.target_extent
         size = np.maximum(core[2:] - core[:2], 4 * g.finest)
-        support = _box(planes[g.plane].to_plane_coords(planes[g.plane].points))
+        plane = planes[g.plane]
+        on_plane = plane.to_plane_coords(plane.points)
+        if plane.is_ground and centres is not None and len(centres):
+            on_plane = np.concatenate([on_plane, plane.to_plane_coords(np.asarray(centres))])
+        support = _box(on_plane)
         lo = g.target_extent[:2] - source_margin * size
         hi = g.target_extent[2:] + source_margin * size
         short_lo = np.maximum(support[:2] - lo, 0)
