@@ -127,18 +127,24 @@ def _fill_rays(buf, k, bits, o, d, order, r0, r1, t_min, t_max):
 
 
 @numba.njit(nogil=True, cache=True)
+def _trace_chunk(fn, scene, buf, k, bits, o, d, order, r0, r1, t_min, t_max):
+    """Fill the slots with rays ``r0:r1`` and trace each (``fn``: rtcIntersect1 or
+    rtcOccluded1, called with the slot's address)."""
+    _fill_rays(buf, k, bits, o, d, order, r0, r1, t_min, t_max)
+    ptr = buf.ctypes.data + 4 * k
+    for m in range(r1 - r0):
+        fn(scene, ptr + 4 * _SLOT * m, 0)
+
+
+@numba.njit(nogil=True, cache=True)
 def _intersect_kernel(fn, scene, o, d, order, start, stop, t_min, t, face, uv):
     buf = np.empty(_CHUNK * _SLOT + 4, np.float32)
-    k = _slot(buf)
-    bits = buf.view(np.uint32)
-    ptr = buf.ctypes.data + 4 * k
+    k, bits = _slot(buf), buf.view(np.uint32)
     far = np.full(1, np.inf, np.float32)
     ordered = order.shape[0] > 0
     for r0 in range(start, stop, _CHUNK):
         r1 = min(stop, r0 + _CHUNK)
-        _fill_rays(buf, k, bits, o, d, order, r0, r1, t_min, far)
-        for m in range(r1 - r0):
-            fn(scene, ptr + 4 * _SLOT * m, 0)
+        _trace_chunk(fn, scene, buf, k, bits, o, d, order, r0, r1, t_min, far)
         for r in range(r0, r1):
             q = k + (r - r0) * _SLOT
             if bits[q + 18] != _INVALID:
@@ -152,15 +158,11 @@ def _intersect_kernel(fn, scene, o, d, order, start, stop, t_min, t, face, uv):
 @numba.njit(nogil=True, cache=True)
 def _occluded_kernel(fn, scene, o, d, order, start, stop, t_min, t_max, out):
     buf = np.empty(_CHUNK * _SLOT + 4, np.float32)
-    k = _slot(buf)
-    bits = buf.view(np.uint32)
-    ptr = buf.ctypes.data + 4 * k
+    k, bits = _slot(buf), buf.view(np.uint32)
     ordered = order.shape[0] > 0
     for r0 in range(start, stop, _CHUNK):
         r1 = min(stop, r0 + _CHUNK)
-        _fill_rays(buf, k, bits, o, d, order, r0, r1, t_min, t_max)
-        for m in range(r1 - r0):
-            fn(scene, ptr + 4 * _SLOT * m, 0)
+        _trace_chunk(fn, scene, buf, k, bits, o, d, order, r0, r1, t_min, t_max)
         for r in range(r0, r1):
             i = order[r] if ordered else r
             out[i] = buf[k + (r - r0) * _SLOT + 8] == -np.inf
