@@ -136,3 +136,28 @@ def test_inpaint_in_camera_clusters(box_room, tmp_path):
         img = imageio.tonemap(res.view(v.id).image())[m]
         assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97
     assert len(gains) >= 4 and min(gains) > 2.0, gains
+
+
+def test_write_back_blend_pulls_the_fill_to_its_surroundings():
+    """The write-back's Poisson blend (3.4.4) with the fill extended past the region: a fill
+    0.3 brighter than its surroundings keeps its texture but takes their level (with the
+    composite itself as guidance the blend gave the composite back unchanged)."""
+    from mvframe_inpaint_planes import poisson
+    from mvframe_inpaint_planes.editor import _extend
+
+    rng = np.random.default_rng(0)
+    image = np.full((60, 80, 3), 0.2, np.float32)
+    region = np.zeros((60, 80), bool)
+    region[20:40, 25:55] = True
+    texture = 0.05 * rng.standard_normal((60, 80, 1)).astype(np.float32)
+    composite = image.copy()
+    composite[region] = (0.5 + texture)[region]
+    stale = poisson.blend_into(image, composite, region)
+    assert np.abs(stale[region] - composite[region]).max() < 1e-4  # the old no-op
+    out = poisson.blend_into(image, _extend(composite, region), region)
+    assert abs(float(out[region].mean()) - 0.2) < 0.03
+    # the texture (the fill's gradients) is kept
+    inner = region & np.roll(region, 1, 1)
+    d_out = (out - np.roll(out, 1, 1))[inner]
+    d_fill = (composite - np.roll(composite, 1, 1))[inner]
+    assert np.corrcoef(d_out[:, 0], d_fill[:, 0])[0, 1] > 0.9

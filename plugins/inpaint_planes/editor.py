@@ -239,7 +239,7 @@ class Inpaint(mvframe.Editor):
             # synthesised ones are blended into
             base = image.copy()
             base[reproj] = new[reproj]
-            new = poisson.blend_into(base, new, planar)
+            new = poisson.blend_into(base, _extend(new, planar), planar)
         membrane = 0
         rest = vd.target & ~filled
         if rest.any():
@@ -256,3 +256,21 @@ class Inpaint(mvframe.Editor):
         out.set_mask(vid, "inpainted_reprojected", filled & ~synth)
         return {"reprojected_pixels": n_reproj, "plane_pixels": plane_px,
                 "membrane_pixels": membrane}
+
+
+def _extend(content: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """``content`` with every pixel outside ``region`` set to its nearest region pixel's.
+
+    The guidance of the write-back's Poisson blend: seamless cloning keeps the guidance's
+    gradients on every edge of the region, those to its outer ring included. Were the ring
+    the original image (as in the composited view), the jump between the fill and its
+    surroundings would be one of those gradients, and the blend would give back the
+    composite unchanged; with the fill extended, the ring's gradients are zero and the
+    fill is pulled to its surroundings' colours (3.4.4: "to compensate for view-dependent
+    color differences").
+    """
+    from scipy import ndimage
+
+    _, (iy, ix) = ndimage.distance_transform_edt(~region, return_indices=True)
+    return content[iy, ix]
+

@@ -226,6 +226,11 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         if previous is not None:
             init = resample_level(previous, grid)
         patch = _fitting_patch(sampled, settings.patch_size)
+        # what is synthesised: the hole, where PatchMatch (or the coarser level) fills it;
+        # nothing where no patch fits in the sampled pixels and there is no coarser level
+        # (the hole stays empty, and the write-back leaves it to the membrane fill rather
+        # than writing the empty image back as black)
+        synthesised = np.zeros_like(hole)
         if hole.any() and patch:
             image = patchmatch.inpaint(
                 image, hole, source=sampled, init=init,
@@ -234,10 +239,12 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
                 target_resolution=np.nan_to_num(target_resolution(grid, views),
                                                 posinf=0).astype(np.float32),
                 patch_size=patch, seed=settings.seed)
+            synthesised = hole
         elif hole.any() and init is not None:
             image = np.where(hole[..., None], init, image)
-        previous = results[level] = Level(grid, image.astype(np.float32), sampled, hole,
-                                          inv_area.astype(np.float32))
+            synthesised = hole
+        previous = results[level] = Level(grid, image.astype(np.float32), sampled,
+                                          synthesised, inv_area.astype(np.float32))
     return GroupResult(group.plane, [r for r in results if r is not None], te)
 
 
