@@ -301,3 +301,27 @@ def test_pipeline_adapters():
     labels[:, 8:] = 1
     out = blend_seams(composite(np.stack([base, base + 0.1]), labels), labels)
     assert out.shape == (16, 16, 3)
+
+
+def test_seam_guidance_ignores_sources_beyond_their_coverage():
+    """Two sources, each covering just its own label region (a smooth ramp, one 0.1
+    brighter): given as NaN outside their coverage the seam is removed and the level stays
+    near the sources'; given as zeros there (how the rectified sampling stored them before
+    session 4), the zeros enter the seam guidance and half the seam stays."""
+    h, w = 40, 60
+    ramp = np.linspace(0.4, 0.6, w)[None, :, None] * np.ones((h, 1, 3))
+    labels = np.zeros((h, w), int)
+    labels[:, w // 2:] = 1
+    src = np.full((2, h, w, 3), np.nan)
+    src[0, :, : w // 2] = ramp[:, : w // 2]
+    src[1, :, w // 2:] = ramp[:, w // 2:] + 0.1
+    comp = np.where(labels[..., None] == 0, src[0], src[1])
+    good, _ = poisson_blend_seams(comp, labels, src, band=8)
+    bad, _ = poisson_blend_seams(comp, labels, np.nan_to_num(src), band=8)
+
+    def jump(im):
+        return float(np.abs(im[:, w // 2] - im[:, w // 2 - 1]).mean())
+
+    assert jump(good) < 0.02 and jump(comp) > 0.1
+    assert jump(bad) > 0.04
+    assert np.abs(good - comp).max() < 0.12

@@ -213,7 +213,12 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
             image = colours[lab, rows, cols]
             sampled = labels >= 0
             inv_area = np.where(sampled, areas[lab, rows, cols], np.inf)
-            image = poisson.blend_seams(image, labels, sources=colours, band=16)
+            # a source's colours are zeros where it provides nothing: NaN there, so that
+            # the seam guidance takes no gradient from a source beyond its own coverage
+            # (with the zeros, seams along coverage edges pulled whole regions dark)
+            have = np.isfinite(costs)[..., None]
+            image = poisson.blend_seams(image, labels, sources=np.where(have, colours, np.nan),
+                                        band=16)
         else:
             image = np.zeros((h, w, 3), np.float32)
             sampled = np.zeros((h, w), bool)
