@@ -41,8 +41,8 @@ class Assignment:
 
 
 def _meeting_lines(planes: list[Plane], near: float, max_points: int, seed: int):
-    """(i, j, Line3D) for every non-parallel plane pair whose intersection line passes
-    within ``near`` of both planes' inlier points (where the two really meet)."""
+    """(i, j, Line3D) for every plane pair, not exactly parallel, whose intersection line
+    passes within ``near`` of both planes' inlier points (where the two really meet)."""
     rng = np.random.default_rng(seed)
     sub = []
     for p in planes:
