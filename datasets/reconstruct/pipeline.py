@@ -116,14 +116,22 @@ class ReconstructParams(Params):
 
 # -- per-view work (module level: picklable for process and Ray executors) ------------------------
 @dataclass(frozen=True)
-class _MvsTask:
-    ref: View
-    sources: tuple[View, ...]
+class _ViewTask:
+    """What either PatchMatch pass of one view needs besides its inputs."""
+
     ref_cam: Camera
     src_cams: tuple[Camera, ...]
     depth_range: tuple[float, float]
     settings: PatchMatchSettings
     out: Path
+
+
+@dataclass(frozen=True)
+class _MvsTask(_ViewTask):
+    """The photometric pass: the views whose images are decoded."""
+
+    ref: View
+    sources: tuple[View, ...]
 
 
 def _load_for_mvs(view: View, cam: Camera):
@@ -170,14 +178,11 @@ def _save_raw(out: Path, res: dict, depth_range: tuple[float, float], **extra) -
 
 
 @dataclass(frozen=True)
-class _GeomTask:
+class _GeomTask(_ViewTask):
+    """The geometric pass: the first pass's raw maps of the view and its sources."""
+
     ref_raw: Path
     src_raw: tuple[Path, ...]
-    ref_cam: Camera
-    src_cams: tuple[Camera, ...]
-    depth_range: tuple[float, float]
-    settings: PatchMatchSettings
-    out: Path
 
 
 def _run_geom(task: _GeomTask) -> dict[str, float]:
@@ -356,9 +361,12 @@ class CpuReconstructor(Reconstructor):
         raw_dir = ctx.scratch("mvs-raw")
         views = list(out.views)
         raws = [raw_dir / f"{i:05d}.npz" for i in range(len(views))]
+        # what both passes of view i share: its camera, its sources' cameras, its range
+        common = [{"ref_cam": mvs_cams[i], "src_cams": tuple(mvs_cams[j] for j in nbrs[i]),
+                   "depth_range": ranges[i], "settings": settings}
+                  for i in range(len(views))]
         tasks = [_MvsTask(ref=views[i], sources=tuple(views[j] for j in nbrs[i]),
-                          ref_cam=mvs_cams[i], src_cams=tuple(mvs_cams[j] for j in nbrs[i]),
-                          depth_range=ranges[i], settings=settings, out=raws[i])
+                          out=raws[i], **common[i])
                  for i in range(len(views))]
         t0 = time.perf_counter()
         mvs_stats = ctx.map(_run_mvs, tasks, label="mvs depth maps")
@@ -368,8 +376,7 @@ class CpuReconstructor(Reconstructor):
         if settings.geom_iterations > 0 and len(views) > 1:
             geoms = [raw_dir / f"{i:05d}-geom.npz" for i in range(len(views))]
             gtasks = [_GeomTask(ref_raw=raws[i], src_raw=tuple(raws[j] for j in nbrs[i]),
-                                ref_cam=mvs_cams[i], src_cams=tuple(mvs_cams[j] for j in nbrs[i]),
-                                depth_range=ranges[i], settings=settings, out=geoms[i])
+                                out=geoms[i], **common[i])
                       for i in range(len(views))]
             t0 = time.perf_counter()
             gstats = ctx.map(_run_geom, gtasks, label="mvs geometric pass")

@@ -6,9 +6,10 @@ the order given and builds a triangle soup. Here the scene is built through Embr
 traced by numba loops that call ``rtcIntersect1`` / ``rtcOccluded1`` without the GIL, one
 batch per thread, scattered rays first sorted by where they enter the scene
 (:func:`ray_order`) so that consecutive rays walk the same part of the BVH. On the
-benchmark's 1M random rays that order is what puts the Proxy ahead of open3d
-(docs/benchmarks.md, ray casting). Where the library cannot be found (an embreex build laid
-out differently), :func:`make_scene` falls back to embreex's entry point, same results.
+benchmark's 1M random rays the order takes about a quarter off the time, the direct loops
+about a fifth off embreex's (docs/benchmarks.md, ray casting). Where the library cannot
+be found (an embreex build laid out differently), :func:`make_scene` falls back to
+embreex's entry point, same results.
 """
 
 from __future__ import annotations

@@ -70,6 +70,21 @@ def _meeting_lines(planes: list[Plane], near: float, max_points: int, seed: int)
     return out
 
 
+def lines_and_bends(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
+                    max_points: int = 4000, seed: int = 0) -> tuple[list[Line3D], np.ndarray]:
+    """Both uses of the meeting lines at once: :func:`intersection_lines` and
+    :func:`bends` (one pass over the plane pairs)."""
+    cos_par = np.cos(np.radians(parallel_degrees))
+    lines = []
+    same = np.eye(len(planes), dtype=bool)
+    for i, j, ln in _meeting_lines(planes, near, max_points, seed):
+        if abs(planes[i].normal @ planes[j].normal) <= cos_par:
+            lines.append(ln)
+        else:
+            same[i, j] = same[j, i] = True
+    return lines, same
+
+
 def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
                        max_points: int = 4000, seed: int = 0) -> list[Line3D]:
     """3D intersection lines of plane pairs that meet where both have support.
@@ -78,9 +93,7 @@ def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float
     both planes' inlier points, so lines of planes that never meet in the scene do not
     cut images needlessly.
     """
-    cos_par = np.cos(np.radians(parallel_degrees))
-    return [ln for i, j, ln in _meeting_lines(planes, near, max_points, seed)
-            if abs(planes[i].normal @ planes[j].normal) <= cos_par]
+    return lines_and_bends(planes, near, parallel_degrees, max_points, seed)[0]
 
 
 def bends(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
@@ -95,12 +108,7 @@ def bends(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
     each other in C. Parallel planes that do not meet (the two sides of a street, walls
     metres apart) stay distinct.
     """
-    same = np.eye(len(planes), dtype=bool)
-    cos_par = np.cos(np.radians(parallel_degrees))
-    for i, j, _ in _meeting_lines(planes, near, max_points, seed):
-        if abs(planes[i].normal @ planes[j].normal) > cos_par:
-            same[i, j] = same[j, i] = True
-    return same
+    return lines_and_bends(planes, near, parallel_degrees, max_points, seed)[1]
 
 
 def image_line(camera: mvframe.Camera, line: Line3D) -> np.ndarray:

@@ -12,7 +12,7 @@ from pydantic import Field, model_validator
 import mvframe
 
 from . import clusters, poisson, resampling, selection
-from .assignment import assign_view, bends, intersection_lines
+from .assignment import assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import Plane, estimate_planes
 from .proxyfill import clean_proxy, fill_holes
@@ -100,8 +100,7 @@ class Inpaint(mvframe.Editor):
                                      "man-made planar structure)")
         settings = self._settings(scene, params)
         near = settings.alpha
-        lines = intersection_lines(planes, near=near)
-        same = bends(planes, near=near)
+        lines, same = lines_and_bends(planes, near=near)
         cleaned = clean_proxy(scene, masks, ctx)
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)

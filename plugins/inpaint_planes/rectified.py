@@ -215,7 +215,7 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
             inv_area = np.where(sampled, areas[lab, rows, cols], np.inf)
             # a source's colours are zeros where it provides nothing: NaN there, so that
             # the seam guidance takes no gradient from a source beyond its own coverage
-            # (with the zeros, seams along coverage edges pulled whole regions dark)
+            # (with the zeros, a seam along a coverage edge took its gradient from 0)
             have = np.isfinite(costs)[..., None]
             image = poisson.blend_seams(image, labels, sources=np.where(have, colours, np.nan),
                                         band=16)
