@@ -156,3 +156,51 @@ def test_ground_without_proxy_depth_is_sampled_within_support():
     height = wall.world(wall.pixel_centres())[..., 2]
     assert sup[(height > 0.5) & (height < 7.5)].all() and not sup[height > 8.5].any()
     assert plane_support(ground).all()
+
+
+def test_zone_without_evidence_goes_to_the_plane_its_rays_meet_first():
+    """A zone where no pixel votes (textureless road without MVS depth) takes the plane
+    its rays meet first, whatever the planes' order (eq. 3.4 alone ties: every label costs
+    0, and the first plane won, here the wall)."""
+    full, background, planes = corner_scene()
+    planes = planes[::-1]  # the wall first
+    cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
+    depth = background.render_depth(cam)
+    depth = np.where(np.isfinite(depth), depth, 0)
+    o, d = cam.rays()
+    X = o + d * (depth / (d @ cam.R[2]))[..., None]
+    road = (depth > 0) & (np.abs(X[..., 2]) < 1e-3)
+    no_road = np.where(road, 0.0, depth)
+    lines = asg.intersection_lines(planes, near=0.5)
+    label = asg.assign_view(planes, lines, cam, no_road, np.zeros(road.shape, bool), 0.05).plane
+    assert (label[road] == 1).mean() > 0.99
+    assert (label[(depth > 0) & ~road] == 0).mean() > 0.99
+    shares = asg.first_hit_shares(planes, cam, np.zeros(depth.shape, np.int64), 1)
+    assert 0.2 < shares[0, 1] < 0.8 and shares.sum() <= 1 + 1e-9
+
+
+def test_target_coverage_is_where_targets_on_the_plane_land():
+    """The ground pixels a view's target will read back: in front of the wall, below the
+    box; none behind the wall (the box's pixels seen against the wall are the wall's)."""
+    from mvframe_inpaint_planes.extents import ViewData
+    from mvframe_inpaint_planes.rectified import target_coverage
+    from mvframe_inpaint_planes.rectify import RectifiedGrid
+
+    full, background, planes = corner_scene()
+    cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
+    depth = full.render_depth(cam)
+    depth = np.where(np.isfinite(depth), depth, 0)
+    target = np.abs(depth - np.nan_to_num(background.render_depth(cam))) > 1e-3
+    lines = asg.intersection_lines(planes, near=0.5)
+    label = asg.assign_view(planes, lines, cam, depth, target, 0.05).plane
+    image = np.full((120, 160, 3), 0.3, np.float32)
+    views = {"c": ViewData(cam, depth, target, label, _srgb=image)}
+    ground = RectifiedGrid.covering(planes[0], np.array([-6.0, -5.0]), np.array([6.0, 10.0]),
+                                    0.05)
+    needed, a_t = target_coverage(ground, views, 0)
+    y = ground.world(ground.pixel_centres())[..., 1]
+    assert needed.sum() > 50 and not needed[y > 6.05].any()
+    assert np.isfinite(a_t[needed]).all()
+    # the box's pixels above the wall's foot line land behind the wall on the ground plane
+    # too: A_t counts them (any target), the coverage does not (not the ground's)
+    assert np.isfinite(a_t[y > 6.05]).any()

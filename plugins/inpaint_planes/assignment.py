@@ -161,6 +161,30 @@ def pixel_planes(planes: list[Plane], camera: mvframe.Camera, depth: np.ndarray,
     return out
 
 
+def first_hit_shares(planes: list[Plane], camera: mvframe.Camera, zones: np.ndarray,
+                     nz: int, stride: int = 4) -> np.ndarray:
+    """(Z, P): the share of each zone's pixels (every ``stride``-th row and column) whose
+    ray meets plane P first within its support (:meth:`Plane.within_support`): where the
+    proxy says nothing, the plane a pixel would see were the planes all there is."""
+    sub = zones[stride // 2::stride, stride // 2::stride]
+    rows, cols = np.indices(sub.shape) * stride + stride // 2
+    uv = np.stack([cols.ravel() + 0.5, rows.ravel() + 0.5], -1).astype(np.float64)
+    origin = camera.center
+    dirs = camera.unproject(uv, np.ones(len(uv))) - origin
+    s = np.stack([p.intersect_rays(origin, dirs) for p in planes], 1)  # (N, P)
+    for k, p in enumerate(planes):
+        hit = np.isfinite(s[:, k])
+        if hit.any():
+            inside = p.within_support(origin + dirs[hit] * s[hit, k, None])
+            s[np.flatnonzero(hit)[~inside], k] = np.inf
+    first = np.where(np.isfinite(s).any(1), s.argmin(1), -1)
+    z = sub.ravel()
+    shares = np.zeros((nz, len(planes)))
+    ok = first >= 0
+    np.add.at(shares, (z[ok], first[ok]), 1.0)
+    return shares / np.maximum(np.bincount(z, minlength=nz), 1)[:, None]
+
+
 def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera,
                 depth: np.ndarray, target: np.ndarray, tolerance: float,
                 parallel_degrees: float = 15.0, node_budget: int = 20000,
@@ -188,6 +212,10 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
     parallel = np.abs(normals @ normals.T) > np.cos(np.radians(parallel_degrees))
     PN = counts @ parallel.T.astype(float)
     e_z = PN.max(axis=1, keepdims=True) - PN  # (Z, planes): eq. 3.4 for every label
+    # zones where the votes tie (none at all: textureless ground without MVS depth, a zone
+    # that is mostly target) go to the plane their rays meet first; below one vote, so
+    # that any evidence decides before it
+    e_z = e_z + 0.5 * (1.0 - first_hit_shares(planes, camera, zones, nz))
 
     # connected zones: adjacent pixels whose codes differ by exactly one bit (eq. 3.5)
     allowed: dict[tuple[int, int], set[int]] = {}

@@ -43,6 +43,26 @@ class Plane:
             s = (self.d - origin @ self.normal) / den
         return np.where((np.abs(den) > 1e-9) & (s > 0), s, np.inf)
 
+    def within_support(self, X: np.ndarray) -> np.ndarray:
+        """(...) bool: points (..., 3) (on the plane) where it may extend without proxy
+        evidence: all of the ground (it runs on under the cameras up to the horizon), the
+        convex hull of the inlier points of any other plane (so that the sky beyond a
+        facade's top is not taken for it)."""
+        X = np.asarray(X, np.float64)
+        if self.is_ground:
+            return np.ones(X.shape[:-1], bool)
+        from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+        if len(self.points) < 3:
+            return np.zeros(X.shape[:-1], bool)
+        ab = self.to_plane_coords(self.points)
+        try:
+            hull = Delaunay(ab[ConvexHull(ab).vertices])
+        except QhullError:  # collinear support
+            return np.zeros(X.shape[:-1], bool)
+        q = self.to_plane_coords(X).reshape(-1, 2)
+        return (hull.find_simplex(q) >= 0).reshape(X.shape[:-1])
+
     def to_plane_coords(self, X: np.ndarray) -> np.ndarray:
         """(..., 3) world points to (..., 2) plane coordinates along (u, v) from origin."""
         r = X - self.origin

@@ -143,31 +143,21 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
 
 
 def plane_support(grid: RectifiedGrid) -> np.ndarray:
-    """Grid pixels (h, w) bool where the plane may extend without proxy depth: all of the
-    ground (it runs on under the cameras up to the horizon), the convex hull of the inlier
-    points of any other plane (so that sky beyond a facade's top is not taken for it)."""
-    plane = grid.plane
-    if plane.is_ground:
-        return np.ones((grid.height, grid.width), bool)
-    if len(plane.points) < 3:
-        return np.zeros((grid.height, grid.width), bool)
-    from scipy.spatial import ConvexHull, Delaunay, QhullError
-
-    ab = plane.to_plane_coords(plane.points)
-    try:
-        tri = Delaunay(ab[ConvexHull(ab).vertices])
-    except QhullError:  # collinear support
-        return np.zeros((grid.height, grid.width), bool)
-    q = plane.to_plane_coords(grid.world(grid.pixel_centres()))
-    return (tri.find_simplex(q.reshape(-1, 2)) >= 0).reshape(grid.height, grid.width)
+    """Grid pixels (h, w) bool where the plane may extend without proxy depth
+    (:meth:`Plane.within_support`)."""
+    return grid.plane.within_support(grid.world(grid.pixel_centres()))
 
 
-def target_resolution(grid: RectifiedGrid, views: dict[str, ViewData]) -> np.ndarray:
-    """A_t(I_min(t)) of eq. 3.15-3.16 for every grid pixel: the smallest inverse area over
-    the views in which the pixel lands in a target (where it will be reprojected)."""
+def target_coverage(grid: RectifiedGrid, views: dict[str, ViewData],
+                    plane_index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where the views' targets land on the grid: ``needed`` (h, w) bool, the grid pixels
+    that some view's target pixel assigned to this plane sees (what the write-back will
+    read), and A_t(I_min(t)) of eq. 3.15-3.16 (h, w), the smallest inverse area over the
+    views in which the pixel lands in a target (where it will be reprojected)."""
     h, w = grid.height, grid.width
     X = grid.world(grid.pixel_centres())
     best = np.full((h, w), np.inf, np.float32)
+    needed = np.zeros((h, w), bool)
     for vd in views.values():
         cam = vd.camera
         uv, z = cam.project(X)
@@ -179,12 +169,13 @@ def target_resolution(grid: RectifiedGrid, views: dict[str, ViewData]) -> np.nda
         tgt = inside & vd.target[row, col]
         if not tgt.any():
             continue
+        needed |= tgt & (vd.plane[row, col] == plane_index)
         _, jac = resampling.homography_coords(grid.homography_to(cam), (h, w))
         with np.errstate(invalid="ignore"):  # NaN behind the camera, outside ``tgt``
             det = np.abs(np.linalg.det(jac))
         inv_area = 1.0 / np.maximum(np.nan_to_num(det, nan=0.0), 1e-12)
         best = np.where(tgt, np.minimum(best, inv_area), best)
-    return best
+    return needed, best
 
 
 def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
@@ -226,7 +217,11 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         # hole: pixels of the target extent that no view provides (the inpainting extent)
         ab = grid.plane.to_plane_coords(grid.world(grid.pixel_centres()))
         in_target = np.all((ab >= te[:2]) & (ab <= te[2:]), axis=-1)
-        hole = in_target & ~sampled
+        # ... that some view's target will read back: E_t is a box, and on a wide group
+        # (a street's ground) much of it lies where no target lands, behind walls; filling
+        # that too would make it the context of the fill that matters
+        needed, a_t = target_coverage(grid, views, group.plane)
+        hole = in_target & ~sampled & _grow(needed, 2 * settings.patch_size)
         init = None
         if previous is not None:
             init = resample_level(previous, grid)
@@ -241,8 +236,7 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
                 image, hole, source=sampled, init=init,
                 source_resolution=np.where(np.isfinite(inv_area), inv_area, 0).astype(
                     np.float32),
-                target_resolution=np.nan_to_num(target_resolution(grid, views),
-                                                posinf=0).astype(np.float32),
+                target_resolution=np.nan_to_num(a_t, posinf=0).astype(np.float32),
                 patch_size=patch, seed=settings.seed)
             synthesised = hole
         elif hole.any() and init is not None:
@@ -251,6 +245,13 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         previous = results[level] = Level(grid, image.astype(np.float32), sampled,
                                           synthesised, inv_area.astype(np.float32))
     return GroupResult(group.plane, [r for r in results if r is not None], te)
+
+
+def _grow(mask: np.ndarray, radius: int) -> np.ndarray:
+    import cv2
+
+    k = 2 * radius + 1
+    return cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
 
 
 def _fitting_patch(source: np.ndarray, patch: int) -> int:
