@@ -204,3 +204,29 @@ def test_target_coverage_is_where_targets_on_the_plane_land():
     # the box's pixels above the wall's foot line land behind the wall on the ground plane
     # too: A_t counts them (any target), the coverage does not (not the ground's)
     assert np.isfinite(a_t[y > 6.05]).any()
+
+
+def test_near_sources_keep_the_holes_surroundings():
+    """PatchMatch's sources are the sampled pixels within the hole's half-thickness of it
+    (E_g's margin kept around each hole of a group); a hole in a shadow joined by a thin
+    strip to the sunlit part is still filled with the shadow's colour."""
+    from mvframe_inpaint_planes import patchmatch
+    from mvframe_inpaint_planes.rectified import near_sources
+
+    rng = np.random.default_rng(0)
+    h, w = 160, 480
+    blue = np.array([0.25, 0.3, 0.4], np.float32)
+    beige = np.array([0.7, 0.65, 0.55], np.float32)
+    img = np.where((np.arange(w) < 140)[None, :, None], blue, beige) + rng.normal(
+        0, 0.03, (h, w, 3)).astype(np.float32)
+    hole = np.zeros((h, w), bool)
+    hole[50:110, 30:100] = True  # with the strip below, 75 x 70: half-thickness 35
+    hole[110:125, 30:460] = True
+    src = near_sources(hole, ~hole)
+    from scipy import ndimage
+
+    gap = ndimage.distance_transform_edt(~hole)
+    assert src[~hole & (gap <= 33)].all() and not src[gap >= 37].any()
+    out = patchmatch.inpaint(img, hole, source=src, seed=0)
+    assert np.abs(out[50:110, 30:100].mean((0, 1)) - blue).max() < 0.03
+    assert np.abs(out[110:125, 200:460].mean((0, 1)) - beige).max() < 0.03

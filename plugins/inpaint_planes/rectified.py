@@ -225,7 +225,8 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         init = None
         if previous is not None:
             init = resample_level(previous, grid)
-        patch = _fitting_patch(sampled, settings.patch_size)
+        source = near_sources(hole, sampled)
+        patch = _fitting_patch(source, settings.patch_size)
         # what is synthesised: the hole, where PatchMatch (or the coarser level) fills it;
         # nothing where no patch fits in the sampled pixels and there is no coarser level
         # (the hole stays empty, and the write-back leaves it to the membrane fill rather
@@ -233,7 +234,7 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         synthesised = np.zeros_like(hole)
         if hole.any() and patch:
             image = patchmatch.inpaint(
-                image, hole, source=sampled, init=init,
+                image, hole, source=source, init=init,
                 source_resolution=np.where(np.isfinite(inv_area), inv_area, 0).astype(
                     np.float32),
                 target_resolution=np.nan_to_num(a_t, posinf=0).astype(np.float32),
@@ -245,6 +246,28 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         previous = results[level] = Level(grid, image.astype(np.float32), sampled,
                                           synthesised, inv_area.astype(np.float32))
     return GroupResult(group.plane, [r for r in results if r is not None], te)
+
+
+def near_sources(hole: np.ndarray, sampled: np.ndarray, min_reach: int = 16) -> np.ndarray:
+    """The sampled pixels PatchMatch may copy from: those within the hole's half-thickness
+    (the largest distance of a hole pixel to its border, at least ``min_reach`` pixels)
+    of the hole: L / 2 for a square hole of side L, the thesis's margin.
+
+    E_g's source margins (3.4.1.1) make the sources the surroundings of what is inpainted:
+    50 % of E_i's size on each side. E_i is one box per group, and a group can be a row of
+    holes far apart (a street's parked cars, chained by regions that overlap): its margins
+    then span the street, and the pavement hidden behind a car was filled from the sunlit
+    road metres away. Here the margin is kept around the hole itself. A thinner band
+    starves PatchMatch's coarse levels of source patches (half the half-thickness filled a
+    test hole in a shadow with the sunlit colour beside it)."""
+    import cv2
+
+    if not hole.any():
+        return sampled
+    inner = cv2.distanceTransform(np.pad(hole, 1).astype(np.uint8), cv2.DIST_L2, 5)
+    reach = max(float(inner.max()), float(min_reach))
+    outer = cv2.distanceTransform((~hole).astype(np.uint8), cv2.DIST_L2, 5)
+    return sampled & (outer <= reach)
 
 
 def _grow(mask: np.ndarray, radius: int) -> np.ndarray:
