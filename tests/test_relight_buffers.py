@@ -403,3 +403,17 @@ def test_auto_source_sun_recovers_known_sun(tmp_path, ctx):
     assert err < 10.0, (err, est)
     assert est.seconds < 20 and est.evaluations > 50
     assert len(est.views) == 4
+
+
+def test_bench_reads_the_true_shadow_masks(tmp_path):
+    """`bench relight`'s mask_l1 keys compare with gt/shadow/SUN/VIEW.png (1 lit); a scene
+    without them gives None (the keys are then left out)."""
+    from mvframe_sun_relight.bench import _true_mask
+
+    m = np.zeros((6, 8), bool)
+    m[:, 3:] = True
+    (tmp_path / "gt" / "shadow" / "sun_01").mkdir(parents=True)
+    imageio.write_mask(tmp_path / "gt" / "shadow" / "sun_01" / "v000.png", m)
+    got = _true_mask(tmp_path, "sun_01", "v000")
+    assert got.dtype == np.float32 and np.array_equal(got, m.astype(np.float32))
+    assert _true_mask(tmp_path, "sun_02", "v000") is None

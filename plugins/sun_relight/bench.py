@@ -32,6 +32,15 @@ class RelightBenchParams(mvframe.Params):
                                     "no_refinement.safetensors, ... (default: the plugin's)")
 
 
+def _true_mask(folder: Path, sun: str, view_id: str) -> np.ndarray | None:
+    """The synthetic truth's shadow mask (H, W) float (1 lit) of one view for one sun, None
+    where the scene has none."""
+    p = folder / "gt" / "shadow" / sun / f"{view_id}.png"
+    if not p.is_file():
+        return None
+    return mvframe.imageio.read_mask(p, what=f"gt shadow {sun}").astype(np.float32)
+
+
 class RelightBenchmark(mvframe.Benchmark):
     """Relighting against synthetic truth; run it on a held-out scene after
     `mvframe reconstruct`, so every input comes from the MVS proxy."""
@@ -85,6 +94,7 @@ class RelightBenchmark(mvframe.Benchmark):
                                                              inputs["shadow_tgt"],
                                                              valid=inputs["valid"] > 0)}
                 grey_inputs = None
+                refined: dict[str, dict[str, np.ndarray]] = {}
                 for k, model in loaded.items():
                     inp = inputs
                     if model.config.grey_shadows:
@@ -95,12 +105,26 @@ class RelightBenchmark(mvframe.Benchmark):
                             t_grey += time.perf_counter() - t0
                         inp = grey_inputs
                     t0 = time.perf_counter()
-                    outs[k] = predict(model, inp)["output"]
+                    refined[k] = predict(model, inp)
                     t_net[k] = t_net.get(k, 0.0) + time.perf_counter() - t0
+                    outs[k] = refined[k]["output"]
                 for k, img in outs.items():
                     m = mvframe.metrics.image_metrics(img, truth)  # tone-mapped inside
                     for key, val in m.items():
                         sums.setdefault(k, {}).setdefault(key, []).append(val)
+                # the shadow masks each entry relights with, against the true ones (why an
+                # entry is better: the refiners' job, eq. 4.3-4.4)
+                true_masks = {"src": _true_mask(scene_path, suns[0]["name"], v.id),
+                              "tgt": _true_mask(scene_path, t["name"], v.id)}
+                used = {"proxy_shadows": {"src": inputs["shadow_src"],
+                                          "tgt": inputs["shadow_tgt"]}}
+                used.update({k: {"src": o["refined_src"], "tgt": o["refined_tgt"]}
+                             for k, o in refined.items()})
+                for k, masks in used.items():
+                    for which, mask in masks.items():
+                        if true_masks[which] is not None:
+                            sums[k].setdefault(f"mask_l1_{which}", []).append(
+                                float(np.abs(mask - true_masks[which]).mean()))
         n = len(targets) * len(views)
         results = {k: {key: float(np.mean(vals)) for key, vals in d.items()}
                    for k, d in sums.items()}
