@@ -33,6 +33,18 @@ def corner_scene():
     return full, background, planes
 
 
+def road_view(background):
+    """A camera looking at the corner, its depth of the background, the road's pixels and
+    the depth without them (the MVS found nothing on the ground)."""
+    cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
+    depth = background.render_depth(cam)
+    depth = np.where(np.isfinite(depth), depth, 0)
+    o, d = cam.rays()
+    X = o + d * (depth / (d @ cam.R[2]))[..., None]
+    road = (depth > 0) & (np.abs(X[..., 2]) < 1e-3)
+    return cam, depth, road, np.where(road, 0.0, depth)
+
+
 def test_corner_zone_labelling():
     full, background, planes = corner_scene()
     cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
@@ -129,13 +141,7 @@ def test_ground_without_proxy_depth_is_sampled_within_support():
     from mvframe_inpaint_planes.rectify import RectifiedGrid
 
     full, background, planes = corner_scene()
-    cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
-    depth = background.render_depth(cam)
-    depth = np.where(np.isfinite(depth), depth, 0)
-    o, d = cam.rays()
-    X = o + d * (depth / (d @ cam.R[2]))[..., None]
-    road = (depth > 0) & (np.abs(X[..., 2]) < 1e-3)
-    no_road = np.where(road, 0.0, depth)  # the MVS found nothing on the ground
+    cam, depth, road, no_road = road_view(background)
     lines = asg.intersection_lines(planes, near=0.5)
     label = asg.assign_view(planes, lines, cam, no_road, np.zeros(road.shape, bool), 0.05).plane
     assert (label[road] == 0).mean() > 0.99  # the zone carries the road to the ground
@@ -164,13 +170,7 @@ def test_zone_without_evidence_goes_to_the_plane_its_rays_meet_first():
     0, and the first plane won, here the wall)."""
     full, background, planes = corner_scene()
     planes = planes[::-1]  # the wall first
-    cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
-    depth = background.render_depth(cam)
-    depth = np.where(np.isfinite(depth), depth, 0)
-    o, d = cam.rays()
-    X = o + d * (depth / (d @ cam.R[2]))[..., None]
-    road = (depth > 0) & (np.abs(X[..., 2]) < 1e-3)
-    no_road = np.where(road, 0.0, depth)
+    cam, depth, road, no_road = road_view(background)
     lines = asg.intersection_lines(planes, near=0.5)
     label = asg.assign_view(planes, lines, cam, no_road, np.zeros(road.shape, bool), 0.05).plane
     assert (label[road] == 1).mean() > 0.99
