@@ -112,3 +112,32 @@ def test_render_relit_novel_view(sunny_room, tmp_path):
     assert (rel / f"{view}.coverage.png").is_file()
     bad(run_cli("render", sunny_room, "--renderer", "relight", "--view", view, "--out",
                 tmp_path / "x", "--sun", "200,-3"), "below the horizon", out=tmp_path / "x")
+
+
+def test_chain_inpaint_then_relight(tmp_path):
+    """`chain S inpaint ... relight ...` (issue 7): one command, both edits in the history,
+    the box removed (not relit back in) and the view relit from the inpainted image."""
+    import numpy as np
+    from inpaint_fixture import make_box_room
+
+    import mvframe
+
+    path = tmp_path / "scene"
+    make_box_room(path, views=6, width=128, height=96)
+    out, only = tmp_path / "out", tmp_path / "inpainted"
+    common = ("-q", "--threads", "1", "chain", path, "inpaint", "--select-box",
+              "1.55,-3.05,-0.05,2.65,-2.25,0.95", "--dilate", "2")
+    p = run_cli(*common, "relight", "--sun", "200,40", "--source-sun", "120,45", "--view",
+                "v002", "--out", out)
+    assert p.returncode == 0, p.stderr
+    p = run_cli(*common, "--out", only)
+    assert p.returncode == 0, p.stderr
+    res, inp = mvframe.Scene.load(out), mvframe.Scene.load(only)
+    assert [h.editor for h in res.history] == ["inpaint", "relight"]
+    relit, before = res.view("v002").image(), inp.view("v002").image()
+    assert np.isfinite(relit).all() and np.abs(relit - before).mean() > 1e-3
+    filled = inp.view("v002").mask("inpainted")
+    assert filled.sum() > 200
+    img = mvframe.imageio.tonemap(relit)[filled]
+    assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.95  # no red box
+    np.testing.assert_array_equal(res.view("v000").image(), inp.view("v000").image())
