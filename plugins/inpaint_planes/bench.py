@@ -182,7 +182,7 @@ class InpaintBenchmark(mvframe.Benchmark):
         for method in methods:
             depth_err = None
             if method == "planes":
-                ip = InpaintParams(layer=params.layer, dilate=params.dilate)
+                ip = InpaintParams(layer=params.layer, dilate=params.dilate, seed=ctx.seed)
 
                 def run_planes(ip=ip):
                     return Inpaint().apply(scene, ip, ctx)
