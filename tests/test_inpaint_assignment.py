@@ -48,7 +48,7 @@ def road_view(background):
 def test_corner_zone_labelling():
     full, background, planes = corner_scene()
     cam = Camera.look_at("c", [0.5, -4, 1.6], [0.3, 6, 0.8], [0, 0, 1], 160, 120, 70)
-    lines = asg.intersection_lines(planes, near=0.5)
+    lines = asg.lines_and_bends(planes, near=0.5)[0]
     assert len(lines) == 1 and {lines[0].a, lines[0].b} == {0, 1}
     depth = full.render_depth(cam)
     depth = np.where(np.isfinite(depth), depth, 0)
@@ -110,12 +110,12 @@ def test_near_parallel_facades_keep_their_zones():
               pl.Plane(np.array([0, -1.0, 0]), -6.0, ap),
               pl.Plane(nb, float(nb @ [0, 6, 0]), bp)]
     pl.orient_bases(planes, np.array([0, 0, 1.0]))
-    lines = asg.intersection_lines(planes, near=0.5)
+    lines = asg.lines_and_bends(planes, near=0.5)[0]
     assert sorted((ln.a, ln.b) for ln in lines) == [(0, 1), (0, 2)]
     cam = Camera.look_at("c", [0.0, -4, 1.6], [0.0, 6, 1.0], [0, 0, 1], 160, 120, 90)
     depth = proxy.render_depth(cam)
     depth = np.where(np.isfinite(depth), depth, 0)
-    same = asg.bends(planes, near=0.5)
+    same = asg.lines_and_bends(planes, near=0.5)[1]
     assert same.tolist() == [[True, False, False], [False, True, True], [False, True, True]]
     none = np.zeros(depth.shape, bool)
     res = asg.assign_view(planes, lines, cam, depth, none, 0.05, same=same)
@@ -137,12 +137,12 @@ def test_ground_without_proxy_depth_is_sampled_within_support():
     when the assignment gives them to the ground; the wall only inside its inliers' hull
     (sky above it stays out)."""
     from mvframe_inpaint_planes.extents import ViewData
-    from mvframe_inpaint_planes.rectified import Settings, plane_support, sample_sources
+    from mvframe_inpaint_planes.rectified import Settings, sample_sources
     from mvframe_inpaint_planes.rectify import RectifiedGrid
 
     full, background, planes = corner_scene()
     cam, depth, road, no_road = road_view(background)
-    lines = asg.intersection_lines(planes, near=0.5)
+    lines = asg.lines_and_bends(planes, near=0.5)[0]
     label = asg.assign_view(planes, lines, cam, no_road, np.zeros(road.shape, bool), 0.05).plane
     assert (label[road] == 0).mean() > 0.99  # the zone carries the road to the ground
     image = np.full((120, 160, 3), 0.3, np.float32)
@@ -158,10 +158,10 @@ def test_ground_without_proxy_depth_is_sampled_within_support():
     assert both.mean() > 0.3 and np.all(costs_d[0][both] < costs[0][both])
     # the wall's support: its inliers span z in [0, 8]; above, no support
     wall = RectifiedGrid.covering(planes[1], np.array([-5.0, -2.0]), np.array([5.0, 12.0]), 0.5)
-    sup = plane_support(wall)
+    sup = wall.plane.within_support(wall.world(wall.pixel_centres()))
     height = wall.world(wall.pixel_centres())[..., 2]
     assert sup[(height > 0.5) & (height < 7.5)].all() and not sup[height > 8.5].any()
-    assert plane_support(ground).all()
+    assert ground.plane.within_support(ground.world(ground.pixel_centres())).all()
 
 
 def test_zone_without_evidence_goes_to_the_plane_its_rays_meet_first():
@@ -171,7 +171,7 @@ def test_zone_without_evidence_goes_to_the_plane_its_rays_meet_first():
     full, background, planes = corner_scene()
     planes = planes[::-1]  # the wall first
     cam, depth, road, no_road = road_view(background)
-    lines = asg.intersection_lines(planes, near=0.5)
+    lines = asg.lines_and_bends(planes, near=0.5)[0]
     label = asg.assign_view(planes, lines, cam, no_road, np.zeros(road.shape, bool), 0.05).plane
     assert (label[road] == 1).mean() > 0.99
     assert (label[(depth > 0) & ~road] == 0).mean() > 0.99
@@ -191,7 +191,7 @@ def test_target_coverage_is_where_targets_on_the_plane_land():
     depth = full.render_depth(cam)
     depth = np.where(np.isfinite(depth), depth, 0)
     target = np.abs(depth - np.nan_to_num(background.render_depth(cam))) > 1e-3
-    lines = asg.intersection_lines(planes, near=0.5)
+    lines = asg.lines_and_bends(planes, near=0.5)[0]
     label = asg.assign_view(planes, lines, cam, depth, target, 0.05).plane
     image = np.full((120, 160, 3), 0.3, np.float32)
     views = {"c": ViewData(cam, depth, target, label, _srgb=image)}

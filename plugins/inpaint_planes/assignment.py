@@ -72,8 +72,21 @@ def _meeting_lines(planes: list[Plane], near: float, max_points: int, seed: int)
 
 def lines_and_bends(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
                     max_points: int = 4000, seed: int = 0) -> tuple[list[Line3D], np.ndarray]:
-    """Both uses of the meeting lines at once: :func:`intersection_lines` and
-    :func:`bends` (one pass over the plane pairs)."""
+    """The intersection lines that cut the images, and which planes stand in for each
+    other, from one pass over the plane pairs that meet (:func:`_meeting_lines`: the line
+    passes within ``near`` of both planes' inlier points, so planes that never meet in the
+    scene do not cut images needlessly).
+
+    ``lines``: the meeting lines of pairs that are not near-parallel. ``same`` (P, P)
+    bool: each plane itself, and near-parallel planes that meet (one facade that bends by
+    less than ``parallel_degrees``, which eq. 3.4 already counts as one). Their common
+    line is not drawn (it would cut a wall into slivers), but each cuts the ground along
+    its own line; where the two ground lines cross in an image, the strict C(z_i, z_j) of
+    eq. 3.5 leaves only the ground for the zone above both (street16: every pixel of every
+    view on the ground). :func:`assign_view` lets such planes stand in for each other in
+    C. Parallel planes that do not meet (the two sides of a street, walls metres apart)
+    stay distinct.
+    """
     cos_par = np.cos(np.radians(parallel_degrees))
     lines = []
     same = np.eye(len(planes), dtype=bool)
@@ -83,32 +96,6 @@ def lines_and_bends(planes: list[Plane], near: float, parallel_degrees: float = 
         else:
             same[i, j] = same[j, i] = True
     return lines, same
-
-
-def intersection_lines(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
-                       max_points: int = 4000, seed: int = 0) -> list[Line3D]:
-    """3D intersection lines of plane pairs that meet where both have support.
-
-    A pair is kept when it is not near-parallel and the line passes within ``near`` of
-    both planes' inlier points, so lines of planes that never meet in the scene do not
-    cut images needlessly.
-    """
-    return lines_and_bends(planes, near, parallel_degrees, max_points, seed)[0]
-
-
-def bends(planes: list[Plane], near: float, parallel_degrees: float = 15.0,
-          max_points: int = 4000, seed: int = 0) -> np.ndarray:
-    """(P, P) bool: the plane itself, and near-parallel planes that meet (one facade that
-    bends by less than ``parallel_degrees``, which eq. 3.4 already counts as one).
-
-    Their common line is not drawn (it would cut a wall into slivers), but each cuts the
-    ground along its own line; where the two ground lines cross in an image, the strict
-    C(z_i, z_j) of eq. 3.5 leaves only the ground for the zone above both (street16: every
-    pixel of every view on the ground). :func:`assign_view` lets such planes stand in for
-    each other in C. Parallel planes that do not meet (the two sides of a street, walls
-    metres apart) stay distinct.
-    """
-    return lines_and_bends(planes, near, parallel_degrees, max_points, seed)[1]
 
 
 def image_line(camera: mvframe.Camera, line: Line3D) -> np.ndarray:
@@ -193,7 +180,8 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
 
     ``depth`` (H, W) proxy z-depth (0: empty), ``target`` (H, W) bool pixels to inpaint
     (excluded from the compactness counts: only source pixels vote); ``same`` (P, P) bool
-    planes that stand in for each other in eq. 3.5's C (:func:`bends`; default: none).
+    planes that stand in for each other in eq. 3.5's C (:func:`lines_and_bends`;
+    default: none).
     """
     h, w = depth.shape
     code, crossing = zone_codes(camera, lines)

@@ -10,7 +10,7 @@ import numpy as np
 
 import mvframe
 
-from . import labelling, patchmatch, poisson, resampling
+from . import labelling, patchmatch, poisson, resampling, selection
 from .extents import Group, ViewData, cascade_levels
 from .planes import Plane
 from .rectify import RectifiedGrid
@@ -90,12 +90,12 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
     assigned to this plane (3.3.2) and not a target, and the proxy point there is within
     5 alpha of the plane point (not another object in front). Where the proxy has no depth
     at all (textureless road, a hole of the MVS), the pixel-plane assignment alone decides,
-    inside the plane's support (:func:`plane_support`), with D_M taken as alpha: such
+    inside the plane's support (:meth:`Plane.within_support`), with D_M taken as alpha: such
     samples are used where no view with depth provides the pixel."""
     h, w = grid.height, grid.width
     colours, costs, areas = [], [], []
     X = grid.world(grid.pixel_centres())
-    support = plane_support(grid)
+    support = grid.plane.within_support(X)
     for vd in views.values():
         cam = vd.camera
         uv, z = cam.project(X)
@@ -140,12 +140,6 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
         return (np.zeros((0, h, w, 3), np.float32), np.zeros((0, h, w), np.float32),
                 np.zeros((0, h, w), np.float32))
     return np.stack(colours), np.stack(costs), np.stack(areas)
-
-
-def plane_support(grid: RectifiedGrid) -> np.ndarray:
-    """Grid pixels (h, w) bool where the plane may extend without proxy depth
-    (:meth:`Plane.within_support`)."""
-    return grid.plane.within_support(grid.world(grid.pixel_centres()))
 
 
 def target_coverage(grid: RectifiedGrid, views: dict[str, ViewData],
@@ -221,7 +215,7 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         # (a street's ground) much of it lies where no target lands, behind walls; filling
         # that too would make it the context of the fill that matters
         needed, a_t = target_coverage(grid, views, group.plane)
-        hole = in_target & ~sampled & _grow(needed, 2 * settings.patch_size)
+        hole = in_target & ~sampled & selection.dilate(needed, 2 * settings.patch_size)
         init = None
         if previous is not None:
             init = resample_level(previous, grid)
@@ -268,13 +262,6 @@ def near_sources(hole: np.ndarray, sampled: np.ndarray, min_reach: int = 16) -> 
     reach = max(float(inner.max()), float(min_reach))
     outer = cv2.distanceTransform((~hole).astype(np.uint8), cv2.DIST_L2, 5)
     return sampled & (outer <= reach)
-
-
-def _grow(mask: np.ndarray, radius: int) -> np.ndarray:
-    import cv2
-
-    k = 2 * radius + 1
-    return cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
 
 
 def _fitting_patch(source: np.ndarray, patch: int) -> int:

@@ -79,6 +79,7 @@ class RelightBenchmark(mvframe.Benchmark):
         sums: dict[str, dict[str, list[float]]] = {}
         t_net: dict[str, float] = {}
         t_buf = 0.0
+        true_src: dict[str, np.ndarray | None] = {}
         t_grey = 0.0
         for t in targets:
             tgt = np.asarray(t["direction"], float)
@@ -114,7 +115,9 @@ class RelightBenchmark(mvframe.Benchmark):
                         sums.setdefault(k, {}).setdefault(key, []).append(val)
                 # the shadow masks each entry relights with, against the true ones (why an
                 # entry is better: the refiners' job, eq. 4.3-4.4)
-                true_masks = {"src": _true_mask(scene_path, suns[0]["name"], v.id),
+                if v.id not in true_src:  # the source sun's mask: once per view
+                    true_src[v.id] = _true_mask(scene_path, suns[0]["name"], v.id)
+                true_masks = {"src": true_src[v.id],
                               "tgt": _true_mask(scene_path, t["name"], v.id)}
                 used = {"proxy_shadows": {"src": inputs["shadow_src"],
                                           "tgt": inputs["shadow_tgt"]}}
