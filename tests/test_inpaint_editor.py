@@ -98,6 +98,44 @@ def test_bad_options(box_room, tmp_path):
     assert p.returncode == 2 and "--mask and --mask-view go together" in p.stderr
 
 
+def test_box_selects_an_object_the_proxy_lacks(box_room, tmp_path):
+    """--select-box with the box seen as a solid through the proxy: on the proxy with the
+    red box in it and on the room alone (the reconstruction missed the object, as MVS
+    misses a car's specular paint), the box's pixels are selected in every view, and
+    little else (the box's 5 cm margin)."""
+    from inpaint_fixture import room_proxy
+
+    from mvframe_inpaint_planes.selection import _proxy_points, box_masks
+
+    path, _, masks = box_room
+    box = tuple(float(x) for x in box_arg().split(","))
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    scene = Scene.load(path)
+    bare = ctx.derive(scene, "bare")
+    bare.set_proxy(room_proxy())
+    for s in (scene, bare):
+        sel = box_masks(s, box, ctx)
+        for vid, m in masks.items():
+            if m.sum() < 50:
+                continue
+            assert sel[vid][m].mean() > 0.97, (vid, sel[vid][m].mean())
+            assert (sel[vid] & ~m).sum() < 0.5 * m.sum(), (vid, (sel[vid] & ~m).sum())
+    # a box clear of the wall and the floor behind the object: the room alone has no
+    # surface in it, so a selection of the proxy inside the box finds nothing, while the
+    # solid box still covers the object (but for the sliver below z = 5 cm)
+    clear = (1.55, -2.95, 0.05, 2.65, -2.25, 0.95)
+    sel = box_masks(bare, clear, ctx)
+    for v in bare.views:
+        m = masks[v.id]
+        if m.sum() < 50:
+            continue
+        with np.errstate(invalid="ignore"):
+            X = _proxy_points(bare, v, ctx)
+            inside = np.all((X >= clear[:3]) & (X <= clear[3:]), axis=-1)
+        assert not inside.any()
+        assert sel[v.id][m].mean() > 0.9, (v.id, sel[v.id][m].mean())
+
+
 def test_mask_drawn_in_one_view(box_room, tmp_path):
     path, _, masks = box_room
     mfile = tmp_path / "m.png"

@@ -23,8 +23,8 @@ from .reproject import Source, cleaned_depth, reproject_fill
 
 class InpaintParams(mvframe.Params):
     select_box: tuple[float, float, float, float, float, float] | None = Field(
-        None, description="remove the proxy surface inside this box X0,Y0,Z0,X1,Y1,Z1 "
-        "(proxy frame)")
+        None, description="remove what is seen inside this box X0,Y0,Z0,X1,Y1,Z1 (proxy "
+        "frame; the box counts as solid, so an object the proxy lacks is removed too)")
     select_mesh: str | None = Field(None, description="remove the proxy surface inside or "
                                     "near this mesh file")
     mask_view: str | None = Field(None, description="view the --mask was drawn in")

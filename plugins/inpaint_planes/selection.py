@@ -30,18 +30,33 @@ def _proxy_points(scene: mvframe.Scene, view: mvframe.View, ctx: mvframe.RunCont
 
 def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunContext,
               view_ids: list[str] | None = None) -> dict[str, np.ndarray]:
-    """Per-view masks of the proxy surface inside the axis-aligned box
-    (x0, y0, z0, x1, y1, z1): a pixel is selected when the proxy point it sees lies in the
-    box, which is visibility through the proxy (occluded parts are not selected)."""
-    lo = np.minimum(box[:3], box[3:])
-    hi = np.maximum(box[:3], box[3:])
+    """Per-view masks of what is seen inside the axis-aligned box (x0, y0, z0, x1, y1, z1),
+    with visibility through the proxy: a pixel is selected when its ray enters the box
+    before it meets the proxy (or meets none), as if the box were solid.
+
+    That is the proxy surface inside the box (what a selection in the proxy picks, 3.6.1)
+    and also, where the reconstruction missed the object (a car's specular paint leaves a
+    hole that the fusion bridges with the road behind it), the pixels that look into the
+    box through that hole: the object is removed whether or not the proxy has it. The
+    box's empty corners are selected too, as a dilation would; parts of the box hidden
+    behind proxy surface in front of it are not."""
+    lo = np.minimum(box[:3], box[3:]).astype(np.float64)
+    hi = np.maximum(box[:3], box[3:]).astype(np.float64)
+    tol = 0.002 * scene.extent()  # proxy surface this close in front of the box counts
     out = {}
     for v in scene.views:
         if view_ids is not None and v.id not in view_ids:
             continue
-        X = _proxy_points(scene, v, ctx)
-        with np.errstate(invalid="ignore"):
-            out[v.id] = np.all((X >= lo) & (X <= hi), axis=-1)
+        cam = v.camera
+        depth = ctx.buffers().get("depth", scene, v).data[..., 0].astype(np.float64)
+        o, d = cam.rays()
+        # distance along each unit ray to the proxy (the buffer holds z-depth)
+        t_proxy = np.where(depth > 0, depth / np.maximum(d @ cam.R[2], 1e-12), np.inf)
+        d = np.where(np.abs(d) < 1e-12, 1e-12, d)  # rays parallel to a slab
+        t0, t1 = (lo - o) / d, (hi - o) / d
+        t_in = np.maximum(np.minimum(t0, t1).max(axis=-1), 0.0)
+        t_out = np.maximum(t0, t1).min(axis=-1)
+        out[v.id] = (t_out >= t_in) & (t_in <= t_proxy + tol)
     return out
 
 
