@@ -94,6 +94,11 @@ def test_bad_options(box_room, tmp_path):
     assert p.returncode == 2 and "nothing selected" in p.stderr
     p = run_cli("chain", path, "inpaint", "--select-box", "1,2,3", "--out", tmp_path / "o")
     assert p.returncode == 2 and "--select-box" in p.stderr
+    # a box around the cameras (it counts as solid: every pixel of theirs would be selected)
+    p = run_cli("chain", path, "inpaint", "--select-box", "-5,-5,0,5,5,3", "--out",
+                tmp_path / "o")
+    assert p.returncode == 2 and "contains the camera of view 'v000' and 5 more" in p.stderr
+    assert "Traceback" not in p.stderr and not (tmp_path / "o").exists()
     p = run_cli("chain", path, "inpaint", "--mask-view", "v000", "--out", tmp_path / "o")
     assert p.returncode == 2 and "--mask and --mask-view go together" in p.stderr
 

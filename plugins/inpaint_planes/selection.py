@@ -39,9 +39,17 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
     hole that the fusion bridges with the road behind it), the pixels that look into the
     box through that hole: the object is removed whether or not the proxy has it. The
     box's empty corners are selected too, as a dilation would; parts of the box hidden
-    behind proxy surface in front of it are not."""
+    behind proxy surface in front of it are not. A box around a camera would select all
+    of its view: InputError."""
     lo = np.minimum(box[:3], box[3:]).astype(np.float64)
     hi = np.maximum(box[:3], box[3:]).astype(np.float64)
+    inside = [v.id for v in scene.views if np.all((v.camera.center >= lo)
+                                                  & (v.camera.center <= hi))]
+    if inside:
+        raise mvframe.InputError(
+            f"--select-box: the box contains the camera of view {inside[0]!r}"
+            + (f" and {len(inside) - 1} more" if len(inside) > 1 else "")
+            + " (all of its pixels would be selected); make the box smaller")
     tol = 0.002 * scene.extent()  # proxy surface this close in front of the box counts
     out = {}
     for v in scene.views:
