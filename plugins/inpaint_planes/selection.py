@@ -43,8 +43,9 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
     of its view: InputError."""
     lo = np.minimum(box[:3], box[3:]).astype(np.float64)
     hi = np.maximum(box[:3], box[3:]).astype(np.float64)
-    inside = [v.id for v in scene.views if np.all((v.camera.center >= lo)
-                                                  & (v.camera.center <= hi))]
+    views = [v for v in scene.views if view_ids is None or v.id in view_ids]
+    inside = [v.id for v in views if np.all((v.camera.center >= lo)
+                                            & (v.camera.center <= hi))]
     if inside:
         raise mvframe.InputError(
             f"--select-box: the box contains the camera of view {inside[0]!r}"
@@ -52,9 +53,7 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
             + " (all of its pixels would be selected); make the box smaller")
     tol = 0.002 * scene.extent()  # proxy surface this close in front of the box counts
     out = {}
-    for v in scene.views:
-        if view_ids is not None and v.id not in view_ids:
-            continue
+    for v in views:
         cam = v.camera
         depth = ctx.buffers().get("depth", scene, v).data[..., 0].astype(np.float64)
         o, d = cam.rays()
