@@ -204,3 +204,53 @@ def test_write_back_blend_pulls_the_fill_to_its_surroundings():
     d_out = (out - np.roll(out, 1, 1))[inner]
     d_fill = (composite - np.roll(composite, 1, 1))[inner]
     assert np.corrcoef(d_out[:, 0], d_fill[:, 0])[0, 1] > 0.9
+
+
+def test_write_back_reads_the_views_own_group_first():
+    """Two groups of the same plane cover a view's target: another view's, listed first,
+    and the view's own. The write-back reads the view's own group (before, the first in
+    the list: on lund another group's coarse grid blurred a whole stretch of road)."""
+    from mvframe import Camera
+    from mvframe_inpaint_planes.editor import Inpaint
+    from mvframe_inpaint_planes.extents import ViewData
+    from mvframe_inpaint_planes.planes import Plane
+    from mvframe_inpaint_planes.rectified import GroupResult, Level
+    from mvframe_inpaint_planes.rectify import RectifiedGrid
+    from mvframe_inpaint_planes.reproject import Source
+
+    ground = Plane(np.array([0.0, 0.0, 1.0]), 0.0, np.zeros((0, 3)), u=np.array([1.0, 0, 0]),
+                   v=np.array([0.0, 1, 0]), origin=np.zeros(3), is_ground=True)
+    cam = Camera.look_at("v0", (0.0, 0.0, 5.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 64, 48,
+                         60.0)
+
+    def group(pixel, along, views):
+        g = RectifiedGrid(ground, np.array([-5.0, -5.0]), pixel, int(10 / pixel),
+                          int(10 / pixel))
+        xy = (np.indices((g.height, g.width))[::-1].transpose(1, 2, 0) + 0.5) * pixel - 5
+        img = np.repeat((0.5 + 0.3 * np.sin(2 * np.pi * xy[..., along]))[..., None], 3, 2)
+        ones = np.ones((g.height, g.width), bool)
+        lv = Level(g, img.astype(np.float32), ones, ~ones,
+                   np.ones((g.height, g.width), np.float32))
+        return GroupResult(0, [lv], np.array([-5.0, -5, 5, 5]), frozenset(views))
+
+    target = np.zeros((48, 64), bool)
+    target[14:34, 22:42] = True
+    vd = ViewData(cam, np.zeros((48, 64), np.float32), target, np.zeros((48, 64), int),
+                  _srgb=np.full((48, 64, 3), 0.5, np.float32))
+    results = [group(0.25, 1, {"v1"}),  # another view's group: stripes along y
+               group(0.05, 0, {"v0"})]  # the view's own: stripes along x
+
+    class Out:
+        def set_image(self, vid, image):
+            self.image = imageio.linear_to_srgb(image)
+
+        def set_mask(self, vid, name, mask):
+            pass
+
+    out = Out()
+    sources = {"v0": Source("v0", cam, np.zeros((48, 64), np.float32), target, vd.srgb)}
+    Inpaint()._write_back(out, "v0", vd, [ground], results, sources)
+    fill = out.image[16:32, 24:40, 0]
+    along_cols = float(np.abs(np.diff(fill, axis=1)).mean())  # image columns: world x
+    along_rows = float(np.abs(np.diff(fill, axis=0)).mean())
+    assert along_cols > 4 * along_rows, (along_cols, along_rows)

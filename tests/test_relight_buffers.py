@@ -417,3 +417,30 @@ def test_bench_reads_the_true_shadow_masks(tmp_path):
     got = _true_mask(tmp_path, "sun_01", "v000")
     assert got.dtype == np.float32 and np.array_equal(got, m.astype(np.float32))
     assert _true_mask(tmp_path, "sun_02", "v000") is None
+
+
+def test_orientation_segments_split_surfaces_and_drop_noise():
+    """`--source-sun auto` high-passes within surface orientations: a ground and a wall
+    with noisy normals get one label each, pixels between them (45 degrees) none."""
+    rng = np.random.default_rng(0)
+    rows, cols = 20, 30
+    n = np.zeros((rows, cols, 3))
+    n[:, :15] = (0, 0, 1)  # ground
+    n[:, 15:] = (1, 0, 0)  # wall
+    n += rng.normal(0, 0.05, n.shape)  # a few degrees of MVS noise
+    n[5, 5] = n[6, 20] = (1, 0, 1)  # 45 degrees from both
+    valid = np.ones((rows, cols), bool)
+    valid[0, 0] = False
+    seg = E.orientation_segments(n, valid, k=6, max_angle=25.0)
+    assert seg[0, 0] == -1 and seg[5, 5] == -1 and seg[6, 20] == -1
+    ground = seg[:, :15][valid[:, :15] & (seg[:, :15] >= 0)]
+    wall = seg[:, 15:][seg[:, 15:] >= 0]
+    assert len(np.unique(ground)) == 1 and len(np.unique(wall)) == 1
+    assert ground[0] != wall[0]
+    assert (seg >= 0).sum() == rows * cols - 3
+    # the high-pass of a per-surface constant (an albedo or Lambertian step at the wall's
+    # foot) is zero within orientations, not across them
+    step = np.where(np.arange(cols) < 15, 1.0, 0.2)[None, :].repeat(rows, 0)
+    assert np.abs(E._highpass(step, seg, 4.0)).max() < 1e-5
+    one = np.where(valid, 0, -1)
+    assert np.abs(E._highpass(step, one, 4.0)).max() > 0.1

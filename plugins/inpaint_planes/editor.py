@@ -36,9 +36,9 @@ class InpaintParams(mvframe.Params):
     cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
     max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few "
                             "planes keep the zones of 3.3.2 few)")
-    levels: int = Field(1, ge=1, le=6, description="cascaded resolution levels (3.4.1.2; "
-                        "1: every region at the finest resolution, measured better: "
-                        "docs/inpaint.md)")
+    levels: int = Field(3, ge=1, le=6, description="cascaded resolution levels (3.4.1.2): "
+                        "each target pixel is filled at the level its footprint needs "
+                        "(1: one resolution per rectified image, capped by --max-size)")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
@@ -188,7 +188,12 @@ class Inpaint(mvframe.Editor):
         filled[rows[ok], cols[ok]] = True
         reproj = filled.copy()
         n_reproj = int(ok.sum())
-        for res in results:
+        # the groups made from this view's own target regions first: groups of the same
+        # plane overlap (3.4.1.1 groups regions that overlap by 20 %, and a far view's
+        # E_t spans metres of ground), and another view's group, sized for that view, may
+        # cover these pixels at a fraction of the resolution they need (lund: a whole
+        # 84 000-pixel stretch of road read from 50 x 14 pixels of another group's grid)
+        for res in sorted(results, key=lambda r: vid not in r.views):
             if not res.levels[0].sampled.any():
                 # nothing of the plane was seen around the target: PatchMatch had no
                 # source and its "synthesis" is empty; the membrane fill below does better
@@ -197,13 +202,18 @@ class Inpaint(mvframe.Editor):
             if not on.any():
                 continue
             plane = planes[res.plane]
-            fp = footprint(cam, plane, uv[on])
-            finest = res.levels[0].grid.pixel_size
-            lev = np.clip(np.floor(np.log2(np.maximum(np.nan_to_num(fp, nan=1e9) / finest,
-                                                      1))), 0, len(res.levels) - 1)
+            fp = np.nan_to_num(footprint(cam, plane, uv[on]), nan=np.inf)
+            # each pixel reads the coarsest level that is still as fine as its footprint
+            # (3.4.1.2), the finest where none is; a pixel that level does not know tries
+            # the next coarser one
+            sizes = np.array([lv.grid.pixel_size for lv in res.levels])
+            lev = np.maximum(np.searchsorted(sizes, fp, side="right") - 1, 0)
             idx_on = np.flatnonzero(on)
             for li, level in enumerate(res.levels):
-                sel = idx_on[lev == li] if li < len(res.levels) - 1 else idx_on[lev >= li]
+                pos = np.flatnonzero(lev == li)
+                if li + 1 < len(res.levels):
+                    lev[pos] = li + 1  # what this level leaves goes to the next
+                sel = idx_on[pos]
                 if not len(sel):
                     continue
                 H = level.grid.homography_from(cam)
@@ -229,6 +239,7 @@ class Inpaint(mvframe.Editor):
                     vals[retry] = again[:, 0]
                 okv = np.isfinite(vals).all(-1)
                 s = sel[known][okv]
+                lev[pos[known][okv]] = -1  # done
                 new[rows[s], cols[s]] = vals[okv]
                 filled[rows[s], cols[s]] = True
                 synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]

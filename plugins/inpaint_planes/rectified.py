@@ -34,6 +34,7 @@ class GroupResult:
     plane: int
     levels: list[Level]  # finest first
     target_extent: np.ndarray  # E_t (a0, b0, a1, b1)
+    views: frozenset[str] = frozenset()  # the views whose target regions made the group
 
     def level_for(self, footprint_level: int) -> Level:
         return self.levels[min(footprint_level, len(self.levels) - 1)]
@@ -47,6 +48,7 @@ class Settings:
     patch_size: int = 7
     seed: int = 0
     metres_per_unit: float = 1.0  # D_M of eq. 3.8 is in metres
+    min_resolution: float = 0.0  # resynthesise samples coarser than this (linear ratio)
     alpha: float = 0.3  # off-plane threshold (scene units)
 
 
@@ -70,6 +72,22 @@ def level_boxes(group: Group, finest: float, levels: int):
     last = boxes[-1] if boxes[-1] is not None else group.target_extent
     boxes[-1] = _box_union(last, group.target_extent)
     return boxes, lev
+
+
+def level_pixel_size(finest: float, level: int, lo: np.ndarray, hi: np.ndarray,
+                     max_size: int) -> float:
+    """Pixel size of cascade level ``level`` over the box [lo, hi]: ``finest * 2**level``
+    (eq. 3.7's P_min doubled per level), coarser where the grid would exceed ``max_size``
+    pixels on a side.
+
+    The cap is the level's own: a street's ground group spans tens of metres (the far
+    views' target pixels land far behind the object), and capping its finest level by
+    that global extent made the close views' fill a blurred upsampling (lund's road where
+    the car stood: 0.046 units a pixel for target pixels whose footprints are 0.0007-0.010).
+    With the cascade, the finest level covers only the target pixels that need it, a
+    smaller box."""
+    size = float(np.max(np.asarray(hi, float) - np.asarray(lo, float)))
+    return max(finest * 2.0**level, size / max_size)
 
 
 def _with_margin(box, group: Group):
@@ -176,10 +194,7 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
                   settings: Settings) -> GroupResult:
     """Inpaint one group's rectified image, cascade level by level, coarse to fine."""
     plane = planes[group.plane]
-    ge = group.global_extent
-    size = float(max(ge[2] - ge[0], ge[3] - ge[1]))
-    finest = max(group.finest, size / settings.max_size)
-    boxes, _ = level_boxes(group, finest, settings.levels)
+    boxes, _ = level_boxes(group, group.finest, settings.levels)
     te = group.target_extent
     results: list[Level | None] = [None] * settings.levels
     previous: Level | None = None
@@ -188,7 +203,8 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         if box is None:
             continue
         lo, hi = _with_margin(box, group)
-        grid = RectifiedGrid.covering(plane, lo, hi, finest * 2**level)
+        grid = RectifiedGrid.covering(plane, lo, hi, level_pixel_size(
+            group.finest, level, lo, hi, settings.max_size))
         colours, costs, areas = sample_sources(grid, views, settings, group.plane)
         h, w = grid.height, grid.width
         if len(costs):
@@ -215,6 +231,12 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         # (a street's ground) much of it lies where no target lands, behind walls; filling
         # that too would make it the context of the fill that matters
         needed, a_t = target_coverage(grid, views, group.plane)
+        if settings.min_resolution > 0:
+            # a sample whose best source sees it at under min_resolution of the linear
+            # resolution a target view reads it at would be stretched into streaks there:
+            # synthesise it instead, from the sharper samples around
+            coarse = sampled & needed & (inv_area > a_t / settings.min_resolution**2)
+            sampled = sampled & ~coarse
         hole = in_target & ~sampled & selection.dilate(needed, 2 * settings.patch_size)
         init = None
         if previous is not None:
@@ -239,7 +261,8 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
             synthesised = hole
         previous = results[level] = Level(grid, image.astype(np.float32), sampled,
                                           synthesised, inv_area.astype(np.float32))
-    return GroupResult(group.plane, [r for r in results if r is not None], te)
+    return GroupResult(group.plane, [r for r in results if r is not None], te,
+                       frozenset(group.views))
 
 
 def near_sources(hole: np.ndarray, sampled: np.ndarray, min_reach: int = 16) -> np.ndarray:

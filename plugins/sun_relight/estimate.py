@@ -20,6 +20,14 @@ surface, the log makes it insensitive to exposure and to the sun's intensity (a 
 is a ratio), and the correlation is scale-free, so views weigh equally. The score of d is
 the mean over views; a prediction that explains nothing scores 0.
 
+``segments > 0`` (not the default) takes the high-pass within each of up to that many
+dominant surface orientations of the view's proxy (:func:`orientation_segments`), so
+that what differs between surfaces whatever the sun (their albedos, the step at a wall's
+foot that a high sun explains through the Lambertian term) stops counting. On 17
+reconstructed synthetic scenes it brought the median error from 15.1 to 5.8 degrees, but
+on lund it chose a sun 15 degrees high that puts nearly the whole sunlit street in shadow
+(docs/benchmarks.md, session 7), so it stays off.
+
 On the exact geometry of the synthetic scenes this finds the sun within about 1 degree;
 on a poor MVS proxy (holes, floating fragments) the predicted shadows themselves are
 wrong and the error grows (docs: the measured figures).
@@ -76,6 +84,7 @@ class _Samples:
     lum_hp: np.ndarray  # (N,) high-passed log luminance, zero weighted mean
     lum_norm: float
     weight: np.ndarray  # (N,) float64 sample weights (MVS confidence), sum 1
+    segments: np.ndarray  # (rows, cols) orientation labels, -1 none
 
 
 def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
@@ -86,18 +95,72 @@ def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
                             borderType=cv2.BORDER_REFLECT)
 
 
-def _highpass(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
-    """``values - local mean`` over ``valid`` (both (rows, cols)); 0 where not valid."""
-    if sigma <= 0:
-        m = values[valid].mean() if valid.any() else 0.0
-        return np.where(valid, values - m, 0.0)
-    w = _blur(valid.astype(np.float32), sigma)
-    mean = _blur(np.where(valid, values, 0.0), sigma) / np.maximum(w, 1e-6)
-    return np.where(valid, values - mean, 0.0)
+def _highpass(values: np.ndarray, segments: np.ndarray, sigma: float) -> np.ndarray:
+    """``values - local mean`` within each segment (both (rows, cols); ``segments`` int,
+    -1 = no segment); 0 outside every segment. The local mean of a pixel is taken over
+    the pixels of its own segment only."""
+    out = np.zeros(values.shape, np.float64)
+    for label in np.unique(segments[segments >= 0]):
+        m = segments == label
+        if sigma <= 0:
+            out[m] = values[m] - values[m].mean()
+            continue
+        w = _blur(m.astype(np.float32), sigma)
+        mean = _blur(np.where(m, values, 0.0), sigma) / np.maximum(w, 1e-6)
+        out[m] = (values - mean)[m]
+    return out
+
+
+def orientation_segments(normals: np.ndarray, valid: np.ndarray, k: int = 6,
+                         max_angle: float = 25.0, iterations: int = 10,
+                         min_fraction: float = 0.02) -> np.ndarray:
+    """Label each valid pixel (normals (rows, cols, 3)) with one of at most ``k`` dominant
+    surface orientations (spherical k-means from a deterministic farthest-point start;
+    clusters under ``min_fraction`` of the pixels dropped, clusters within ``max_angle``
+    of a larger one merged into it), -1 where the normal is more than ``max_angle``
+    degrees from every orientation (noisy or curved proxy) or there is no geometry.
+    ``k <= 0``: one segment for every valid pixel."""
+    seg = np.full(valid.shape, -1, np.int32)
+    n = normals[valid].astype(np.float64)
+    if k <= 0 or len(n) == 0:
+        seg[valid] = 0
+        return seg
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    mean = n.mean(0)
+    centres = [n[int(np.argmax(n @ (mean / max(np.linalg.norm(mean), 1e-12))))]]
+    for _ in range(1, min(k, len(n))):
+        near = np.max(n @ np.array(centres).T, axis=1)
+        centres.append(n[int(np.argmin(near))])
+    c = np.array(centres)
+    for _ in range(iterations):
+        lab = np.argmax(n @ c.T, axis=1)
+        for j in range(len(c)):
+            if np.any(lab == j):
+                s = n[lab == j].sum(0)
+                c[j] = s / max(np.linalg.norm(s), 1e-12)
+    # dominant orientations only: clusters of under ``min_fraction`` of the pixels (the
+    # farthest-point start picks outliers) go, and orientations closer than max_angle are
+    # one (k is an upper bound: a street has the ground and one or two wall directions,
+    # and a surface split in two by its normals' noise would have its high-pass taken
+    # over two interleaved halves)
+    lab = np.argmax(n @ c.T, axis=1)
+    sizes = np.bincount(lab, minlength=len(c))
+    kept: list[np.ndarray] = []
+    for j in np.argsort(-sizes):
+        if sizes[j] >= max(1.0, min_fraction * len(n)) and all(
+                float(c[j] @ q) < math.cos(math.radians(max_angle)) for q in kept):
+            kept.append(c[j])
+    c = np.array(kept)
+    cos = n @ c.T
+    lab = np.argmax(cos, axis=1)
+    lab[cos[np.arange(len(n)), lab] < math.cos(math.radians(max_angle))] = -1
+    seg[valid] = lab
+    return seg
 
 
 def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float,
-             use_confidence: bool = True) -> _Samples | None:
+             use_confidence: bool = True, segments: int = 0,
+             segment_angle: float = 25.0) -> _Samples | None:
     g = ctx.buffers().get(ViewGeometryBuffer, scene, view).data
     h, w = g.shape[:2]
     s = max(1, w // max(width, 1))
@@ -110,13 +173,15 @@ def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float
     valid = sub[..., 8] > 0
     if valid.sum() < 16:
         return None
+    seg = orientation_segments(sub[..., 3:6], valid, segments, segment_angle)
     floor = max(float(np.percentile(lum[valid], 1)) * 0.5, 1e-6)
     loglum = np.log(np.maximum(lum, floor))
-    hp = _highpass(loglum, valid, sigma)
+    hp = _highpass(loglum, seg, sigma)
     idx = np.flatnonzero(valid.reshape(-1))
     flat = sub.reshape(-1, sub.shape[-1])[idx]
     wt = np.clip(flat[:, 7].astype(np.float64), 0, None) if use_confidence else \
         np.ones(len(idx))
+    wt = wt * (seg.reshape(-1)[idx] >= 0)  # shadow rays still start from every point
     if wt.sum() <= 0:
         return None
     wt /= wt.sum()
@@ -127,7 +192,7 @@ def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float
         return None
     return _Samples(points=np.ascontiguousarray(flat[:, 0:3]),
                     normals=np.ascontiguousarray(flat[:, 3:6]), grid=(rows, cols), index=idx,
-                    lum_hp=lh, lum_norm=norm, weight=wt)
+                    lum_hp=lh, lum_norm=norm, weight=wt, segments=seg)
 
 
 def _score_view(scene: Scene, smp: _Samples, sun: np.ndarray, offset: float,
@@ -136,13 +201,11 @@ def _score_view(scene: Scene, smp: _Samples, sun: np.ndarray, offset: float,
                        np.ones(len(smp.points), dtype=bool), sun, offset)
     rows, cols = smp.grid
     v = np.zeros(rows * cols, dtype=np.float32)
-    valid = np.zeros(rows * cols, dtype=bool)
     if lambert:
         v[smp.index] = lit * np.clip(_dot3(smp.normals, sun), 0, 1)
     else:
         v[smp.index] = lit
-    valid[smp.index] = True
-    hp = _highpass(v.reshape(rows, cols), valid.reshape(rows, cols), sigma).reshape(-1)
+    hp = _highpass(v.reshape(rows, cols), smp.segments, sigma).reshape(-1)
     f = hp[smp.index].astype(np.float64)
     w = smp.weight
     f -= float(np.sum(w * f))
@@ -175,18 +238,22 @@ def estimate_source_sun(scene: Scene, ctx: RunContext, *, views: list[View] | No
                         max_views: int = 6, width: int = 96, sigma: float = 4.0,
                         coarse: int = 160, starts: int = 3, min_elevation: float = 3.0,
                         offset: float = DEFAULT_OFFSET, lambert: bool = True,
-                        use_confidence: bool = True) -> SunEstimate:
+                        use_confidence: bool = True, segments: int = 0,
+                        segment_angle: float = 25.0) -> SunEstimate:
     """Estimate the source sun of ``scene`` (criterion and search in the module docstring).
 
     ``width``: subsampled columns per view; ``sigma``: high-pass window in subsampled
-    pixels (0: no high-pass, plain correlation); ``offset``: shadow-ray offset relative to
-    the scene extent. InputError when no view has enough geometry and contrast."""
+    pixels (0: no high-pass, plain correlation); ``segments``, ``segment_angle``: the
+    surface orientations the high-pass keeps to (:func:`orientation_segments`; 0: none);
+    ``offset``: shadow-ray offset relative to the scene extent. InputError when no view
+    has enough geometry and contrast."""
     t0 = time.perf_counter()
     _require_proxy(scene)
     frame = sun_frame(scene)
     views = views if views is not None else pick_views(scene, max_views)
     smps = [(v.id, s) for v in views
-            if (s := _samples(scene, v, ctx, width, sigma, use_confidence))]
+            if (s := _samples(scene, v, ctx, width, sigma, use_confidence, segments,
+                              segment_angle))]
     if not smps:
         raise InputError("--source-sun auto: no view shows enough proxy geometry and "
                          "contrast to estimate the sun; give --source-sun AZ,EL or "
