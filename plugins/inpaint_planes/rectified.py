@@ -48,7 +48,6 @@ class Settings:
     patch_size: int = 7
     seed: int = 0
     metres_per_unit: float = 1.0  # D_M of eq. 3.8 is in metres
-    min_resolution: float = 0.0  # resynthesise samples coarser than this (linear ratio)
     alpha: float = 0.3  # off-plane threshold (scene units)
 
 
@@ -231,12 +230,6 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         # (a street's ground) much of it lies where no target lands, behind walls; filling
         # that too would make it the context of the fill that matters
         needed, a_t = target_coverage(grid, views, group.plane)
-        if settings.min_resolution > 0:
-            # a sample whose best source sees it at under min_resolution of the linear
-            # resolution a target view reads it at would be stretched into streaks there:
-            # synthesise it instead, from the sharper samples around
-            coarse = sampled & needed & (inv_area > a_t / settings.min_resolution**2)
-            sampled = sampled & ~coarse
         hole = in_target & ~sampled & selection.dilate(needed, 2 * settings.patch_size)
         init = None
         if previous is not None:
