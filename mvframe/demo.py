@@ -126,7 +126,8 @@ def run_demo(out: Path, ctx: RunContext, plugins: PluginManager) -> Path:
     edited = scene
     if steps:
         t0 = time.perf_counter()
-        edited = run_chain(scene_path, steps, work / "edited-scene", plugins, ctx)
+        edited = run_chain(scene_path, steps, work / "edited-scene", plugins, ctx,
+                           keep_intermediate=True)
         timings.append(("chain " + " → ".join(s.editor for s in steps),
                         time.perf_counter() - t0))
 
@@ -153,9 +154,16 @@ def run_demo(out: Path, ctx: RunContext, plugins: PluginManager) -> Path:
             m = scene.view(k).mask("removable")
             if truth is not None and truth.is_file() and m is not None and m.any():
                 t = imageio.read_image(truth, "linear_exr")
-                figures[f"view {k}, removed region vs object-free truth"] = {
-                    "psnr_input": metrics.psnr(scene.view(k).image(), t, m),
-                    "psnr_edited": metrics.psnr(edited.view(k).image(), t, m)}
+                # after each step: a step that changes the light (relight) is compared
+                # with the truth under the captured light too, so only the steps before
+                # it measure the removal
+                row = {"psnr_input": metrics.psnr(scene.view(k).image(), t, m)}
+                for i, st in enumerate(steps, 1):
+                    after_step = Scene.load(work / "edited-scene" / "steps" /
+                                            f"{i:02d}-{st.editor}")
+                    row[f"psnr_after_{st.editor}"] = metrics.psnr(
+                        after_step.view(k).image(), t, m)
+                figures[f"view {k}, removed region vs object-free truth"] = row
     _sheet(rows, work / "contact_sheet.png")
     total = time.perf_counter() - t_start
     (work / "figures.json").write_text(json.dumps(
