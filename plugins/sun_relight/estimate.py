@@ -25,7 +25,8 @@ dominant surface orientations of the view's proxy (:func:`orientation_segments`)
 that what differs between surfaces whatever the sun (their albedos, the step at a wall's
 foot that a high sun explains through the Lambertian term) stops counting. On 17
 reconstructed synthetic scenes it brought the median error from 15.1 to 5.8 degrees, but
-on lund it chose a sun 15 degrees high that puts nearly the whole sunlit street in shadow
+on lund it chose a sun 15 degrees high that puts nearly the whole sunlit street in shadow,
+and on eight fresh low-quality scenes neither 6 nor 2 orientations beat the default
 (docs/benchmarks.md, session 7), so it stays off.
 
 On the exact geometry of the synthetic scenes this finds the sun within about 1 degree;
