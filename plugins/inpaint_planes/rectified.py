@@ -36,9 +36,6 @@ class GroupResult:
     target_extent: np.ndarray  # E_t (a0, b0, a1, b1)
     views: frozenset[str] = frozenset()  # the views whose target regions made the group
 
-    def level_for(self, footprint_level: int) -> Level:
-        return self.levels[min(footprint_level, len(self.levels) - 1)]
-
 
 @dataclass
 class Settings:
