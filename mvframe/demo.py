@@ -149,20 +149,20 @@ def run_demo(out: Path, ctx: RunContext, plugins: PluginManager) -> Path:
         rows[1].append(after)
         labels[1] += " | ULR of the edited scene"
         gt = scene.files.get("gt")
+        # the scene after each step: a step that changes the light (relight) is compared
+        # with the truth under the captured light too, so only the steps before it
+        # measure the removal
+        by_step = {f"psnr_after_{st.editor}": Scene.load(work / "edited-scene" / "steps" /
+                                                         f"{i:02d}-{st.editor}")
+                   for i, st in enumerate(steps, 1)}
         for k in (shown, held_out):
             truth = gt / "composite_noobj" / f"{k}.exr" if gt else None
             m = scene.view(k).mask("removable")
             if truth is not None and truth.is_file() and m is not None and m.any():
                 t = imageio.read_image(truth, "linear_exr")
-                # after each step: a step that changes the light (relight) is compared
-                # with the truth under the captured light too, so only the steps before
-                # it measure the removal
                 row = {"psnr_input": metrics.psnr(scene.view(k).image(), t, m)}
-                for i, st in enumerate(steps, 1):
-                    after_step = Scene.load(work / "edited-scene" / "steps" /
-                                            f"{i:02d}-{st.editor}")
-                    row[f"psnr_after_{st.editor}"] = metrics.psnr(
-                        after_step.view(k).image(), t, m)
+                row.update({key: metrics.psnr(sc.view(k).image(), t, m)
+                            for key, sc in by_step.items()})
                 figures[f"view {k}, removed region vs object-free truth"] = row
     _sheet(rows, work / "contact_sheet.png")
     total = time.perf_counter() - t_start

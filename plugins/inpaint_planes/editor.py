@@ -221,7 +221,6 @@ class Inpaint(mvframe.Editor):
                 g = level.grid
                 inside = ((coords[:, 0] >= 0) & (coords[:, 0] < g.width) & (coords[:, 1] >= 0)
                           & (coords[:, 1] < g.height))
-                known = np.zeros(len(sel), bool)
                 ci = np.clip(coords[:, 0].astype(int), 0, g.width - 1)
                 cr = np.clip(coords[:, 1].astype(int), 0, g.height - 1)
                 known = inside & (level.sampled[cr, ci] | level.synthesised[cr, ci])

@@ -54,11 +54,10 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
     tol = 0.002 * scene.extent()  # proxy surface this close in front of the box counts
     out = {}
     for v in views:
-        cam = v.camera
-        depth = ctx.buffers().get("depth", scene, v).data[..., 0].astype(np.float64)
-        o, d = cam.rays()
-        # distance along each unit ray to the proxy (the buffer holds z-depth)
-        t_proxy = np.where(depth > 0, depth / np.maximum(d @ cam.R[2], 1e-12), np.inf)
+        o, d = v.camera.rays()
+        # distance along each unit ray to the proxy point it sees (inf: none)
+        t_proxy = np.linalg.norm(_proxy_points(scene, v, ctx) - o, axis=-1)
+        t_proxy = np.where(np.isfinite(t_proxy), t_proxy, np.inf)
         d = np.where(np.abs(d) < 1e-12, 1e-12, d)  # rays parallel to a slab
         t0, t1 = (lo - o) / d, (hi - o) / d
         t_in = np.maximum(np.minimum(t0, t1).max(axis=-1), 0.0)

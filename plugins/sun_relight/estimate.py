@@ -86,6 +86,7 @@ class _Samples:
     lum_norm: float
     weight: np.ndarray  # (N,) float64 sample weights (MVS confidence), sum 1
     segments: np.ndarray  # (rows, cols) orientation labels, -1 none
+    parts: list  # _segment_parts(segments, sigma), kept for every candidate sun
 
 
 def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
@@ -96,19 +97,30 @@ def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
                             borderType=cv2.BORDER_REFLECT)
 
 
-def _highpass(values: np.ndarray, segments: np.ndarray, sigma: float) -> np.ndarray:
-    """``values - local mean`` within each segment (both (rows, cols); ``segments`` int,
-    -1 = no segment); 0 outside every segment. The local mean of a pixel is taken over
-    the pixels of its own segment only."""
-    out = np.zeros(values.shape, np.float64)
+def _segment_parts(segments: np.ndarray, sigma: float
+                   ) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """Each segment's mask and its blurred mask (the local mean's normaliser; None without
+    a window): what :func:`_highpass` needs of the segments, the same for every call."""
+    parts = []
     for label in np.unique(segments[segments >= 0]):
         m = segments == label
-        if sigma <= 0:
+        parts.append((m, np.maximum(_blur(m.astype(np.float32), sigma), 1e-6)
+                      if sigma > 0 else None))
+    return parts
+
+
+def _highpass(values: np.ndarray, segments: np.ndarray, sigma: float,
+              parts: list[tuple[np.ndarray, np.ndarray | None]] | None = None) -> np.ndarray:
+    """``values - local mean`` within each segment (both (rows, cols); ``segments`` int,
+    -1 = no segment); 0 outside every segment. The local mean of a pixel is taken over
+    the pixels of its own segment only. ``parts``: :func:`_segment_parts` of the segments,
+    when the caller keeps them (the search high-passes hundreds of predictions per view)."""
+    out = np.zeros(values.shape, np.float64)
+    for m, w in parts if parts is not None else _segment_parts(segments, sigma):
+        if w is None:
             out[m] = values[m] - values[m].mean()
-            continue
-        w = _blur(m.astype(np.float32), sigma)
-        mean = _blur(np.where(m, values, 0.0), sigma) / np.maximum(w, 1e-6)
-        out[m] = (values - mean)[m]
+        else:
+            out[m] = (values - _blur(np.where(m, values, 0.0), sigma) / w)[m]
     return out
 
 
@@ -177,7 +189,8 @@ def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float
     seg = orientation_segments(sub[..., 3:6], valid, segments, segment_angle)
     floor = max(float(np.percentile(lum[valid], 1)) * 0.5, 1e-6)
     loglum = np.log(np.maximum(lum, floor))
-    hp = _highpass(loglum, seg, sigma)
+    parts = _segment_parts(seg, sigma)
+    hp = _highpass(loglum, seg, sigma, parts)
     idx = np.flatnonzero(valid.reshape(-1))
     flat = sub.reshape(-1, sub.shape[-1])[idx]
     wt = np.clip(flat[:, 7].astype(np.float64), 0, None) if use_confidence else \
@@ -193,7 +206,7 @@ def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float
         return None
     return _Samples(points=np.ascontiguousarray(flat[:, 0:3]),
                     normals=np.ascontiguousarray(flat[:, 3:6]), grid=(rows, cols), index=idx,
-                    lum_hp=lh, lum_norm=norm, weight=wt, segments=seg)
+                    lum_hp=lh, lum_norm=norm, weight=wt, segments=seg, parts=parts)
 
 
 def _score_view(scene: Scene, smp: _Samples, sun: np.ndarray, offset: float,
@@ -206,7 +219,7 @@ def _score_view(scene: Scene, smp: _Samples, sun: np.ndarray, offset: float,
         v[smp.index] = lit * np.clip(_dot3(smp.normals, sun), 0, 1)
     else:
         v[smp.index] = lit
-    hp = _highpass(v.reshape(rows, cols), smp.segments, sigma).reshape(-1)
+    hp = _highpass(v.reshape(rows, cols), smp.segments, sigma, smp.parts).reshape(-1)
     f = hp[smp.index].astype(np.float64)
     w = smp.weight
     f -= float(np.sum(w * f))
