@@ -19,6 +19,7 @@ from .proxyfill import clean_proxy, fill_holes
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
 from .reproject import Source, cleaned_depth, reproject_fill
+from .units import Units, scene_units
 
 
 class InpaintParams(mvframe.Params):
@@ -36,9 +37,10 @@ class InpaintParams(mvframe.Params):
     cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
     max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few "
                             "planes keep the zones of 3.3.2 few)")
-    levels: int = Field(3, ge=1, le=6, description="cascaded resolution levels (3.4.1.2): "
+    levels: int = Field(0, ge=0, le=8, description="cascaded resolution levels (3.4.1.2): "
                         "each target pixel is filled at the level its footprint needs "
-                        "(1: one resolution per rectified image, capped by --max-size)")
+                        "(0: as many as a group's footprints span, at most 8; 1: one "
+                        "resolution per rectified image, capped by --max-size)")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
@@ -94,18 +96,22 @@ class Inpaint(mvframe.Editor):
             raise mvframe.InputError("inpaint: the selection covers every pixel of every "
                                      "view: nothing is left to fill it from")
         out = ctx.derive(scene, self.name)
-        planes = estimate_planes(scene, max_planes=params.max_planes, seed=params.seed)
+        units = scene_units(scene)
+        ctx.logger.info("inpaint: %.4g metres a unit (%s)", units.metres_per_unit, units.source)
+        planes = estimate_planes(scene, max_planes=params.max_planes, seed=params.seed,
+                                 threshold=units(0.02), alpha=units(0.30))
         if not planes:
             raise mvframe.InputError("inpaint: no plane found in the proxy (the method needs "
                                      "man-made planar structure)")
-        settings = self._settings(scene, params)
+        settings = self._settings(units, params)
         near = settings.alpha
         lines, same = lines_and_bends(planes, near=near)
         cleaned = clean_proxy(scene, masks, ctx)
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
-        stats = {"planes": len(planes), "lines": len(lines), "clusters": len(order),
+        stats = {"metres_per_unit": units.metres_per_unit, "units_from": units.source,
+                 "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0}
         for members in order:
@@ -150,13 +156,10 @@ class Inpaint(mvframe.Editor):
             m = selection.layer_masks(scene, params.layer)
         return {vid: selection.dilate(mask, params.dilate) for vid, mask in m.items()}
 
-    def _settings(self, scene, params: InpaintParams) -> Settings:
-        metric = scene.metric_scale
-        ext = scene.extent()
+    def _settings(self, units: Units, params: InpaintParams) -> Settings:
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
                         patch_size=params.patch_size, seed=params.seed,
-                        metres_per_unit=metric if metric else 30.0 / ext,
-                        alpha=0.3 / metric if metric else 0.01 * ext)
+                        metres_per_unit=units.metres_per_unit, alpha=units(0.30))
 
     def _view_data(self, scene, vid, mask, planes, lines, same, tol, ctx) -> ViewData:
         v = scene.view(vid)
@@ -243,14 +246,17 @@ class Inpaint(mvframe.Editor):
                 filled[rows[s], cols[s]] = True
                 synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]
         planar = filled & ~reproj
+        rest = vd.target & ~filled
         if planar.any():
             # the reprojected pixels are the background itself: they join the boundary the
-            # synthesised ones are blended into
+            # synthesised ones are blended into; the target pixels nothing filled still hold
+            # the removed object, and must not (they bled its red into the box room's fill)
             base = image.copy()
             base[reproj] = new[reproj]
-            new = poisson.blend_into(base, _extend(new, planar), planar)
+            guide = _extend(new, planar)
+            base[rest] = guide[rest]
+            new = poisson.blend_into(base, guide, planar)
         membrane = 0
-        rest = vd.target & ~filled
         if rest.any():
             # pixels no rectified image covers (slivers at plane boundaries): membrane fill
             # from their surroundings, recorded as synthesised

@@ -10,6 +10,8 @@ import numpy as np
 
 import mvframe
 
+from .units import scene_units
+
 
 @dataclass
 class Plane:
@@ -262,22 +264,26 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
                     max_planes: int = 12, seed: int = 0) -> list[Plane]:
     """The scene's planes, ready for rectification (thesis 3.3.1).
 
-    Thresholds follow the scene's scale: in metric scenes ``threshold`` = 2 cm and
-    ``alpha`` = 30 cm (the thesis' outdoor value); otherwise 0.2 % and 3 % of
-    ``scene.extent()``.
+    Lengths are in metres through :func:`units.scene_units`: ``threshold`` = 2 cm (RANSAC
+    inliers) and ``alpha`` = 30 cm (eq. 3.1, the thesis' outdoor value) by default. Where
+    no plane holds ``min_support_fraction`` of the points within the threshold, it is
+    doubled, up to alpha / 2: a real capture's proxy is noisier than a synthetic one's
+    (on lund none held 1 % within 2 or 4 cm; within 8 cm the road and both facades did).
     """
     if not scene.has_proxy:
         raise mvframe.RequirementError("planes need a proxy: run `mvframe reconstruct` first")
     rng = np.random.default_rng(seed)
     pts = sample_surface(scene.proxy, samples, rng)
-    ext = scene.extent()
-    metric = scene.metric_scale
-    if threshold is None:
-        threshold = 0.02 / metric if metric else 0.002 * ext
-    if alpha is None:
-        alpha = 0.30 / metric if metric else 0.03 * ext
-    raw = ransac_planes(pts, threshold, max(10, int(min_support_fraction * len(pts))),
-                        max_planes=max_planes * 3, rng=rng)
+    if threshold is None or alpha is None:
+        u = scene_units(scene)
+        threshold = u(0.02) if threshold is None else threshold
+        alpha = u(0.30) if alpha is None else alpha
+    min_support = max(10, int(min_support_fraction * len(pts)))
+    while True:
+        raw = ransac_planes(pts, threshold, min_support, max_planes=max_planes * 3, rng=rng)
+        if raw or 2 * threshold > alpha / 2:
+            break
+        threshold *= 2
     centre = np.mean([c.center for c in scene.cameras], axis=0)
     raw = orient_normals(raw, centre)
     merged = cluster_planes(raw, pts, alpha)[:max_planes]

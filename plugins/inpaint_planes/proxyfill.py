@@ -10,6 +10,9 @@ import mvframe
 
 from .planes import Plane
 
+#: most vertices on a side of a hole-filling plane patch
+MAX_PATCH_SIDE = 512
+
 
 def clean_proxy(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.RunContext,
                 rel_tol: float = 0.02) -> mvframe.Proxy:
@@ -67,11 +70,14 @@ def plane_patch(plane: Plane, box: np.ndarray, spacing: float):
 
 def fill_holes(proxy: mvframe.Proxy, planes: list[Plane], results) -> mvframe.Proxy:
     """Add, for every inpainted group, a plane mesh over its target extent (where the
-    cleaned proxy has its hole), a vertex every 10 pixels of its finest level."""
+    cleaned proxy has its hole), a vertex every 10 pixels of its finest level, at most
+    :data:`MAX_PATCH_SIDE` vertices a side (a target extent reaching far along a plane seen
+    at a grazing angle is many times the finest level's box)."""
     Vs, Fs = [proxy.vertices], [proxy.faces]
     off = len(proxy.vertices)
     for res in results:
-        spacing = 10 * res.levels[0].grid.pixel_size
+        side = float(np.max(res.target_extent[2:] - res.target_extent[:2]))
+        spacing = max(10 * res.levels[0].grid.pixel_size, side / MAX_PATCH_SIDE)
         V, F = plane_patch(planes[res.plane], res.target_extent, spacing)
         Vs.append(V)
         Fs.append(F + off)

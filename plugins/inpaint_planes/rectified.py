@@ -39,7 +39,7 @@ class GroupResult:
 
 @dataclass
 class Settings:
-    levels: int = 3
+    levels: int = 0  # 0: auto_levels
     max_size: int = 768
     gamma: float = 10.0
     patch_size: int = 7
@@ -68,6 +68,28 @@ def level_boxes(group: Group, finest: float, levels: int):
     last = boxes[-1] if boxes[-1] is not None else group.target_extent
     boxes[-1] = _box_union(last, group.target_extent)
     return boxes, lev
+
+
+#: most cascade levels ``auto_levels`` gives a group
+MAX_AUTO_LEVELS = 8
+
+
+def auto_levels(group: Group, quantile: float = 99.0, least: int = 3) -> int:
+    """Levels enough for the group's target pixels (3.4.1.2: n levels, halving the
+    resolution from P_min): from P_min to the ``quantile`` of their footprints (pixels at
+    the horizon of a plane have unbounded ones), at least ``least`` (the coarser levels
+    initialise the finer ones' PatchMatch), at most :data:`MAX_AUTO_LEVELS`.
+
+    With a fixed three, the last level took every coarser pixel and its grid was capped
+    by ``max_size`` over their box: in lund's view 20 the road's footprints run from 1 mm
+    (under the bumper) to a metre (down the street), and the road where the car stood,
+    needing 5-30 mm, was read from a level of 45 cm a pixel: a blurred patch."""
+    fp = np.concatenate([r.footprint for r in group.regions])
+    fp = fp[np.isfinite(fp) & (fp > 0)]
+    if not len(fp) or not np.isfinite(group.finest) or group.finest <= 0:
+        return least
+    ratio = float(np.percentile(fp, quantile)) / group.finest
+    return int(np.clip(np.ceil(np.log2(max(ratio, 1.0))) + 1, least, MAX_AUTO_LEVELS))
 
 
 def level_pixel_size(finest: float, level: int, lo: np.ndarray, hi: np.ndarray,
@@ -190,11 +212,12 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
                   settings: Settings) -> GroupResult:
     """Inpaint one group's rectified image, cascade level by level, coarse to fine."""
     plane = planes[group.plane]
-    boxes, _ = level_boxes(group, group.finest, settings.levels)
+    n_levels = settings.levels or auto_levels(group)
+    boxes, _ = level_boxes(group, group.finest, n_levels)
     te = group.target_extent
-    results: list[Level | None] = [None] * settings.levels
+    results: list[Level | None] = [None] * n_levels
     previous: Level | None = None
-    for level in reversed(range(settings.levels)):
+    for level in reversed(range(n_levels)):
         box = boxes[level]
         if box is None:
             continue

@@ -87,8 +87,13 @@ def footprint(camera: mvframe.Camera, plane: Plane, uv: np.ndarray) -> np.ndarra
     vectors u_i, v_i (eq. 3.3), per pixel (...); the smaller of the two directions, i.e.
     the finest detail the image resolves on the plane there."""
     X = rays_to_plane(camera, plane, uv)
-    ui = camera.project(X + plane.u)[0] - uv
-    vi = camera.project(X + plane.v)[0] - uv
+    # the directional derivative, by a step small against the distance: eq. 3.3 writes
+    # u_i = C(P + u) - (x, y) with a unit step, a metre on the synthetic scenes but some
+    # ten metres on lund (SfM units), where the step left the view and the footprints near
+    # the camera came out 1e-6 units (the cascade's P_min, its finest grids one pixel)
+    h = 1e-3 * np.linalg.norm(X - camera.center, axis=-1)[..., None]
+    ui = (camera.project(X + h * plane.u)[0] - uv) / h
+    vi = (camera.project(X + h * plane.v)[0] - uv) / h
     # a unit pixel step along u_i moves 1/|u_i| world units along u (eq. 3.7)
     with np.errstate(divide="ignore", invalid="ignore"):
         du = 1.0 / np.linalg.norm(ui, axis=-1)
