@@ -6,7 +6,7 @@ to rely on.
 
 from __future__ import annotations
 
-from .core import geometry, imageio, metrics
+from .core import geometry, imageio, metrics, units
 from .core.benchmarks import machine_info, measure
 from .core.buffers import Buffer, BufferCache
 from .core.camera import Camera
@@ -44,6 +44,6 @@ __all__ = [
     "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer",
     "RequirementError", "RunContext",
     "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
-    "View", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics",
+    "View", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics", "units",
     "__version__",
 ]

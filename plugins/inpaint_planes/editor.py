@@ -19,7 +19,6 @@ from .proxyfill import clean_proxy, fill_holes
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
 from .reproject import Source, cleaned_depth, reproject_fill
-from .units import Units, scene_units
 
 
 class InpaintParams(mvframe.Params):
@@ -96,7 +95,7 @@ class Inpaint(mvframe.Editor):
             raise mvframe.InputError("inpaint: the selection covers every pixel of every "
                                      "view: nothing is left to fill it from")
         out = ctx.derive(scene, self.name)
-        units = scene_units(scene)
+        units = mvframe.units.scene_units(scene)
         ctx.logger.info("inpaint: %.4g metres a unit (%s)", units.metres_per_unit, units.source)
         planes = estimate_planes(scene, max_planes=params.max_planes, seed=params.seed,
                                  threshold=units(0.02), alpha=units(0.30))
@@ -156,7 +155,7 @@ class Inpaint(mvframe.Editor):
             m = selection.layer_masks(scene, params.layer)
         return {vid: selection.dilate(mask, params.dilate) for vid, mask in m.items()}
 
-    def _settings(self, units: Units, params: InpaintParams) -> Settings:
+    def _settings(self, units: mvframe.units.Units, params: InpaintParams) -> Settings:
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
                         patch_size=params.patch_size, seed=params.seed,
                         metres_per_unit=units.metres_per_unit, alpha=units(0.30))

@@ -10,8 +10,6 @@ import numpy as np
 
 import mvframe
 
-from .units import scene_units
-
 
 @dataclass
 class Plane:
@@ -264,7 +262,7 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
                     max_planes: int = 12, seed: int = 0) -> list[Plane]:
     """The scene's planes, ready for rectification (thesis 3.3.1).
 
-    Lengths are in metres through :func:`units.scene_units`: ``threshold`` = 2 cm (RANSAC
+    Lengths are in metres through :func:`mvframe.units.scene_units`: ``threshold`` = 2 cm (RANSAC
     inliers) and ``alpha`` = 30 cm (eq. 3.1, the thesis' outdoor value) by default. Where
     no plane holds ``min_support_fraction`` of the points within the threshold, it is
     doubled, up to alpha / 2: a real capture's proxy is noisier than a synthetic one's
@@ -275,7 +273,7 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
     rng = np.random.default_rng(seed)
     pts = sample_surface(scene.proxy, samples, rng)
     if threshold is None or alpha is None:
-        u = scene_units(scene)
+        u = mvframe.units.scene_units(scene)
         threshold = u(0.02) if threshold is None else threshold
         alpha = u(0.30) if alpha is None else alpha
     min_support = max(10, int(min_support_fraction * len(pts)))

@@ -34,7 +34,8 @@ RGB shadow images (:class:`RGBShadowBuffer`, eq. 4.1), channels ``RGB_SHADOW_CHA
      p_i(x_o) is the first proxy hit on camera i's ray towards x_o (so a view that sees
      x_o only through an occluder gets a tiny weight) and c_i the unit direction from
      camera i to x_o (a view on the sun's side of x_o weighs more). Distances are in
-     metres when the scene's metric scale is known, else in units of extent / 50. 0 on lit
+     metres (:func:`mvframe.units.scene_units`: the recorded metric scale, else
+     estimated from the camera height). 0 on lit
      pixels, and on shadowed pixels with no caster (attached shadow whose shadow ray
      escapes) or whose caster no other view sees: use the masks to tell those apart.
 3.   ``distance_ratio``: |x - x_o| / |camera - x| on pixels with a caster, else 0 (a hint
@@ -81,6 +82,7 @@ from mvframe import (
     View,
     geometry,
     imageio,
+    units,
 )
 
 from .sun import check_above_horizon, elevation_of, sun_frame
@@ -142,11 +144,11 @@ def _require_proxy(scene: Scene) -> Proxy:
 
 
 def unit_length(scene: Scene) -> float:
-    """Length unit (scene units) of the eq. 4.1 distances: 1 metre when the scene's metric
-    scale is known, else extent / 50 (a nominal metre for a street-sized capture)."""
-    if scene.metric_scale:
-        return 1.0 / float(scene.metric_scale)
-    return max(scene.extent(), 1e-12) / 50.0
+    """Length unit (scene units) of the eq. 4.1 distances: 1 metre
+    (:func:`mvframe.units.scene_units`: the recorded metric scale, else the camera height;
+    until session 8 an unscaled scene took extent / 50, 0.65 units on lund where a metre
+    is about 0.10)."""
+    return units.scene_units(scene)(1.0)
 
 
 def interpolate_confidence(proxy: Proxy, face: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -442,6 +444,9 @@ class RGBShadowBuffer(BufferGenerator):
     summary = "RGB shadow image (eq. 4.1) with distance-ratio and confidence (sun_relight)"
     channels = RGB_SHADOW_CHANNELS
     depends_on = ("camera", "proxy", "scene")
+    # 2: the eq. 4.1 distances in metres from mvframe.units (unscaled scenes: the camera
+    # height, not extent / 50), so images cached by version 1 are not reused
+    version = "2"
     Params = RGBShadowParams
 
     def __init__(self, companions: tuple[tuple[float, float, float], ...] = ()):

@@ -1,27 +1,29 @@
-"""Scene units in metres, for the lengths chapter 3 gives in metres: the 30 cm of eq. 3.1's
-alpha (3.3.1), the proxy distance D_M of eq. 3.10 (gamma = 10 per metre), our 2 cm RANSAC
-threshold.
+"""Scene units in metres, for the lengths the methods give in metres: chapter 3's 30 cm
+alpha (eq. 3.1), gamma per metre (eq. 3.10), the inpainting's 2 cm RANSAC threshold;
+chapter 4's shadow-ray distances (eq. 4.1).
 
 A scene that records ``metric_scale`` (metres per unit: the synthetic scenes, a scaled
 reconstruction) uses it. Structure from motion (COLMAP, ``mvframe import``) leaves the
-scale arbitrary; there the scale is estimated from the camera height: a capture walked
-with a handheld camera is taken at about eye height (:data:`EYE_HEIGHT_M`) above the
-ground, and the bottom of each view looks at the ground a few metres ahead. Before, these
-scenes took their lengths as fractions of the proxy's bounding box, whose diagonal is the
-whole capture and any outlier: on lund (a street of about 150 m, the box's diagonal 32.5
-units, 1.6 m about 0.16 units) alpha came to 0.98 units, some ten metres, so the street's
-two facades and its road were never told apart. Without a ground in view under the
-cameras (a capture from a drone, an object on a table), a unit is taken as 1/30 of the
-bounding box's diagonal, as before.
+scale arbitrary; there it is estimated from the camera height: a capture walked with a
+handheld camera is taken at about eye height (:data:`EYE_HEIGHT_M`) above the ground, and
+the bottom of each view looks at the ground a few metres ahead. Before, such scenes took
+their lengths as fractions of the proxy's bounding box, whose diagonal is the whole
+capture and any outlier: on lund (a street of about 150 m, the box's diagonal 32.5 units,
+1.6 m about 0.16 units) the inpainting's alpha came to 0.98 units, some ten metres, and
+the relighting's metre to 0.65 units. Without a ground in view under the cameras (a
+capture from a drone, an object on a table), a unit is taken as 1/30 of the bounding
+box's diagonal.
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
-import mvframe
+from .proxy import Proxy
+from .scene import Scene
 
 #: metres from the ground to a handheld camera
 EYE_HEIGHT_M = 1.6
@@ -44,14 +46,28 @@ class Units:
         return metres / self.metres_per_unit
 
 
-def camera_height(scene: mvframe.Scene) -> float | None:
+#: camera heights already measured, per proxy object and set of cameras
+_HEIGHTS: weakref.WeakKeyDictionary[Proxy, dict[tuple, float | None]] = \
+    weakref.WeakKeyDictionary()
+
+
+def camera_height(scene: Scene) -> float | None:
     """Median height of the cameras above the proxy surface seen at the bottom of their
     views, along ``scene.up``, in scene units; None when fewer than a third of the views
-    (and fewer than 3) see surface below themselves there."""
+    (and fewer than 3) see surface below themselves there. Remembered per proxy and
+    cameras (every view of a relit scene asks)."""
     if not scene.has_proxy:
         return None
     up = np.array(scene.up, float)
     up = up / np.linalg.norm(up)
+    key = (tuple(up.round(9)), tuple((v.id, *v.camera.center.round(9)) for v in scene.views))
+    known = _HEIGHTS.setdefault(scene.proxy, {})
+    if key not in known:
+        known[key] = _camera_height(scene, up)
+    return known[key]
+
+
+def _camera_height(scene: Scene, up: np.ndarray) -> float | None:
     heights = []
     for view in scene.views:
         cam = view.camera.scaled(RENDER_SCALE)
@@ -71,7 +87,7 @@ def camera_height(scene: mvframe.Scene) -> float | None:
     return float(np.median(heights))
 
 
-def scene_units(scene: mvframe.Scene) -> Units:
+def scene_units(scene: Scene) -> Units:
     """The scene's metres per unit (see the module docstring)."""
     if scene.metric_scale:
         return Units(float(scene.metric_scale), "metric_scale")
