@@ -81,9 +81,10 @@ def auto_levels(group: Group, quantile: float = 99.0, least: int = 3) -> int:
     initialise the finer ones' PatchMatch), at most :data:`MAX_AUTO_LEVELS`.
 
     With a fixed three, the last level took every coarser pixel and its grid was capped
-    by ``max_size`` over their box: in lund's view 20 the road's footprints run from 1 mm
-    (under the bumper) to a metre (down the street), and the road where the car stood,
-    needing 5-30 mm, was read from a level of 45 cm a pixel: a blurred patch."""
+    by ``max_size`` over their box: in lund's view 20 the road's footprints run from 3 mm
+    (by the bumper) to 0.3 m (down the street, 99th percentile), and the road where the
+    car stood was read from a level of 0.045 units (about 44 cm) a pixel: a blurred
+    patch."""
     fp = np.concatenate([r.footprint for r in group.regions])
     fp = fp[np.isfinite(fp) & (fp > 0)]
     if not len(fp) or not np.isfinite(group.finest) or group.finest <= 0:

@@ -90,7 +90,7 @@ def footprint(camera: mvframe.Camera, plane: Plane, uv: np.ndarray) -> np.ndarra
     # the directional derivative, by a step small against the distance: eq. 3.3 writes
     # u_i = C(P + u) - (x, y) with a unit step, a metre on the synthetic scenes but some
     # ten metres on lund (SfM units), where the step left the view and the footprints near
-    # the camera came out 1e-6 units (the cascade's P_min, its finest grids one pixel)
+    # the camera came out under 1e-5 units (the cascade's P_min: its finest grids 1 x 1)
     h = 1e-3 * np.linalg.norm(X - camera.center, axis=-1)[..., None]
     ui = (camera.project(X + h * plane.u)[0] - uv) / h
     vi = (camera.project(X + h * plane.v)[0] - uv) / h
