@@ -181,6 +181,42 @@ def test_inpaint_in_camera_clusters(box_room, tmp_path):
     assert len(gains) >= 4 and min(gains) > 2.0, gains
 
 
+def test_texture_runs_each_level_from_its_own_pyramid(box_room, tmp_path, monkeypatch):
+    """--texture: no cascade level starts from the coarser level's fill (each runs its own
+    PatchMatch pyramid); the box is still removed and the error still drops."""
+    from mvframe_inpaint_planes import patchmatch, rectified
+
+    inits = []
+    real = patchmatch.inpaint
+
+    def spy(*a, **k):
+        inits.append(k.get("init") is not None)
+        return real(*a, **k)
+
+    monkeypatch.setattr(rectified.patchmatch, "inpaint", spy)
+    path, truth, masks = box_room
+    src = Scene.load(path)
+    from mvframe_inpaint_planes.editor import Inpaint, InpaintParams
+
+    ctx = RunContext(cache_dir=tmp_path / "c", workdir=tmp_path / "w")
+    lo, hi = np.array(BOX[0]) - 0.05, np.array(BOX[1]) + 0.05
+    for texture in (False, True):
+        inits.clear()
+        res = Inpaint().apply(src, InpaintParams(select_box=(*lo, *hi), dilate=2,
+                                                 texture=texture), ctx)
+        assert inits and any(inits) != texture  # the cascade starts levels from the coarser
+        gains = []
+        for v in src.views:
+            m = masks[v.id]
+            if m.sum() < 50:
+                continue
+            gains.append(metrics.l1(v.image(), truth[v.id], m)
+                         / metrics.l1(res.view(v.id).image(), truth[v.id], m))
+            img = imageio.tonemap(res.view(v.id).image())[m]
+            assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97
+        assert min(gains) > 2.0, (texture, gains)
+
+
 def test_write_back_blend_pulls_the_fill_to_its_surroundings():
     """The write-back's Poisson blend (3.4.4) with the fill extended past the region: a fill
     0.3 brighter than its surroundings keeps its texture but takes their level (with the

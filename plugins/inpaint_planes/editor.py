@@ -40,6 +40,10 @@ class InpaintParams(mvframe.Params):
                         "each target pixel is filled at the level its footprint needs "
                         "(0: as many as a group's footprints span, at most 8; 1: one "
                         "resolution per rectified image, capped by --max-size)")
+    texture: bool = Field(False, description="each cascade level synthesises from its own "
+                          "PatchMatch pyramid (line-aware start, eq. 3.12) instead of from "
+                          "the coarser level's fill: sharper texture where much is synthesised "
+                          "(lund's road), lower PSNR on the synthetic benches")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
@@ -158,6 +162,7 @@ class Inpaint(mvframe.Editor):
     def _settings(self, units: mvframe.units.Units, params: InpaintParams) -> Settings:
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
                         patch_size=params.patch_size, seed=params.seed,
+                        texture=params.texture,
                         metres_per_unit=units.metres_per_unit, alpha=units(0.30))
 
     def _view_data(self, scene, vid, mask, planes, lines, same, tol, ctx) -> ViewData:

@@ -45,6 +45,7 @@ class Settings:
     patch_size: int = 7
     seed: int = 0
     metres_per_unit: float = 1.0  # D_M of eq. 3.8 is in metres
+    texture: bool = False  # each level from its own PatchMatch pyramid, not the coarser fill
     alpha: float = 0.3  # off-plane threshold (scene units)
 
 
@@ -252,9 +253,11 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         # that too would make it the context of the fill that matters
         needed, a_t = target_coverage(grid, views, group.plane)
         hole = in_target & ~sampled & selection.dilate(needed, 2 * settings.patch_size)
-        init = None
-        if previous is not None:
-            init = resample_level(previous, grid)
+        coarser = resample_level(previous, grid) if previous is not None else None
+        # the coarser level's fill as the start: levels agree where they meet, but EM
+        # from a smooth start at one resolution stays smooth (lund's road: blur where the
+        # cobbles should go); --texture runs each level's own pyramid instead
+        init = None if settings.texture else coarser
         source = near_sources(hole, sampled)
         patch = _fitting_patch(source, settings.patch_size)
         # what is synthesised: the hole, where PatchMatch (or the coarser level) fills it;
@@ -270,8 +273,8 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
                 target_resolution=np.nan_to_num(a_t, posinf=0).astype(np.float32),
                 patch_size=patch, seed=settings.seed)
             synthesised = hole
-        elif hole.any() and init is not None:
-            image = np.where(hole[..., None], init, image)
+        elif hole.any() and coarser is not None:
+            image = np.where(hole[..., None], coarser, image)
             synthesised = hole
         previous = results[level] = Level(grid, image.astype(np.float32), sampled,
                                           synthesised, inv_area.astype(np.float32))
