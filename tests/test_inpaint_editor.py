@@ -21,6 +21,22 @@ def box_arg(margin=0.05):
     return ",".join(f"{x:.3f}" for x in (*lo, *hi))
 
 
+def _removal_gains(src, res, truth, masks) -> list[float]:
+    """Per view with a box of at least 50 pixels: asserts the red box is gone from the
+    result (97 % of the removed pixels not red) and returns input L1 / result L1 against
+    the truth in the removed region."""
+    gains = []
+    for v in src.views:
+        m = masks[v.id]
+        if m.sum() < 50:
+            continue
+        gains.append(metrics.l1(v.image(), truth[v.id], m)
+                     / metrics.l1(res.view(v.id).image(), truth[v.id], m))
+        img = imageio.tonemap(res.view(v.id).image())[m]
+        assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97
+    return gains
+
+
 def test_inpaint_removes_the_box(box_room, tmp_path):
     path, truth, masks = box_room
     before = tree_hash(path)
@@ -169,15 +185,7 @@ def test_inpaint_in_camera_clusters(box_room, tmp_path):
     assert p.returncode == 0, p.stderr
     src, res = Scene.load(path), Scene.load(out)
     assert res.metadata["inpaint"]["clusters"] == 2
-    gains = []
-    for v in src.views:
-        m = masks[v.id]
-        if m.sum() < 50:
-            continue
-        gains.append(metrics.l1(v.image(), truth[v.id], m)
-                     / metrics.l1(res.view(v.id).image(), truth[v.id], m))
-        img = imageio.tonemap(res.view(v.id).image())[m]
-        assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97
+    gains = _removal_gains(src, res, truth, masks)
     assert len(gains) >= 4 and min(gains) > 2.0, gains
 
 
@@ -205,15 +213,7 @@ def test_texture_runs_each_level_from_its_own_pyramid(box_room, tmp_path, monkey
         res = Inpaint().apply(src, InpaintParams(select_box=(*lo, *hi), dilate=2,
                                                  texture=texture), ctx)
         assert inits and any(inits) != texture  # the cascade starts levels from the coarser
-        gains = []
-        for v in src.views:
-            m = masks[v.id]
-            if m.sum() < 50:
-                continue
-            gains.append(metrics.l1(v.image(), truth[v.id], m)
-                         / metrics.l1(res.view(v.id).image(), truth[v.id], m))
-            img = imageio.tonemap(res.view(v.id).image())[m]
-            assert (img[:, 0] - img[:, 1] < 0.3).mean() > 0.97
+        gains = _removal_gains(src, res, truth, masks)
         assert min(gains) > 2.0, (texture, gains)
 
 

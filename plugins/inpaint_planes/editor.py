@@ -14,7 +14,7 @@ import mvframe
 from . import clusters, poisson, resampling, selection
 from .assignment import assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
-from .planes import Plane, estimate_planes
+from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import clean_proxy, fill_holes
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
@@ -102,7 +102,7 @@ class Inpaint(mvframe.Editor):
         units = mvframe.units.scene_units(scene)
         ctx.logger.info("inpaint: %.4g metres a unit (%s)", units.metres_per_unit, units.source)
         planes = estimate_planes(scene, max_planes=params.max_planes, seed=params.seed,
-                                 threshold=units(0.02), alpha=units(0.30))
+                                 units=units)
         if not planes:
             raise mvframe.InputError("inpaint: no plane found in the proxy (the method needs "
                                      "man-made planar structure)")
@@ -163,7 +163,7 @@ class Inpaint(mvframe.Editor):
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
                         patch_size=params.patch_size, seed=params.seed,
                         texture=params.texture,
-                        metres_per_unit=units.metres_per_unit, alpha=units(0.30))
+                        metres_per_unit=units.metres_per_unit, alpha=units(ALPHA_M))
 
     def _view_data(self, scene, vid, mask, planes, lines, same, tol, ctx) -> ViewData:
         v = scene.view(vid)

@@ -257,13 +257,21 @@ def orient_bases(planes: list[Plane], up: np.ndarray,
     return md
 
 
+#: eq. 3.1's alpha outdoors (the thesis' value), metres
+ALPHA_M = 0.30
+#: RANSAC inlier threshold, metres (doubled where no plane is found, see estimate_planes)
+RANSAC_THRESHOLD_M = 0.02
+
+
 def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: float | None = None,
                     alpha: float | None = None, min_support_fraction: float = 0.01,
-                    max_planes: int = 12, seed: int = 0) -> list[Plane]:
+                    max_planes: int = 12, seed: int = 0,
+                    units: mvframe.units.Units | None = None) -> list[Plane]:
     """The scene's planes, ready for rectification (thesis 3.3.1).
 
-    Lengths are in metres through :func:`mvframe.units.scene_units`: ``threshold`` = 2 cm (RANSAC
-    inliers) and ``alpha`` = 30 cm (eq. 3.1, the thesis' outdoor value) by default. Where
+    Lengths are in metres through ``units`` (default :func:`mvframe.units.scene_units`):
+    ``threshold`` = :data:`RANSAC_THRESHOLD_M` and ``alpha`` = :data:`ALPHA_M` unless
+    given in scene units. Where
     no plane holds ``min_support_fraction`` of the points within the threshold, it is
     doubled, up to alpha / 2: a real capture's proxy is noisier than a synthetic one's
     (on lund none held 1 % within 2 or 4 cm; within 8 cm the road and both facades did).
@@ -273,9 +281,9 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
     rng = np.random.default_rng(seed)
     pts = sample_surface(scene.proxy, samples, rng)
     if threshold is None or alpha is None:
-        u = mvframe.units.scene_units(scene)
-        threshold = u(0.02) if threshold is None else threshold
-        alpha = u(0.30) if alpha is None else alpha
+        u = units or mvframe.units.scene_units(scene)
+        threshold = u(RANSAC_THRESHOLD_M) if threshold is None else threshold
+        alpha = u(ALPHA_M) if alpha is None else alpha
     min_support = max(10, int(min_support_fraction * len(pts)))
     while True:
         raw = ransac_planes(pts, threshold, min_support, max_planes=max_planes * 3, rng=rng)

@@ -82,8 +82,8 @@ def auto_levels(group: Group, quantile: float = 99.0, least: int = 3) -> int:
     initialise the finer ones' PatchMatch), at most :data:`MAX_AUTO_LEVELS`.
 
     With a fixed three, the last level took every coarser pixel and its grid was capped
-    by ``max_size`` over their box: in lund's view 20 the road's footprints run from 3 mm
-    (by the bumper) to 0.3 m (down the street, 99th percentile), and the road where the
+    by ``max_size`` over their box: in lund's view 20 the ground's footprints run from 3 mm
+    (at the bottom of the view) to 0.3 m (down the street, 99th percentile), and the road where the
     car stood was read from a level of 0.045 units (about 44 cm) a pixel: a blurred
     patch."""
     fp = np.concatenate([r.footprint for r in group.regions])
