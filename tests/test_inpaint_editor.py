@@ -173,6 +173,71 @@ def test_mask_drawn_in_one_view(box_room, tmp_path):
             assert res.view(vid).mask("inpainted")[m].mean() > 0.75
 
 
+def test_lifted_mask_tolerance_is_metric(box_room, tmp_path):
+    """The lifted mask's tolerance is in metres (10 cm, or 1.5 pixel spacings), not a
+    share of the scene's extent: a far stray triangle in the proxy (an outlier of the
+    fusion, which made lund's extent 32 units) does not change what is selected, and the
+    selection stays on the box: the faces v002 sees, 58-64 % of the box in the other
+    views, and at most 21 pixels beside it (a share of the extent, 1 %, grew to 1.75 m
+    with the stray and took 5 to 14 times the box's area of wall and floor around it)."""
+    from mvframe import Proxy
+    from mvframe_inpaint_planes.selection import lifted_masks
+
+    path, _, masks = box_room
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    scene = Scene.load(path)
+    far = ctx.derive(scene, "far")
+    p = scene.proxy
+    stray = np.array([[150.0, 80.0, 0.0], [150.1, 80.0, 0.0], [150.0, 80.1, 0.0]])
+    far.set_proxy(Proxy(np.concatenate([p.vertices, stray]),
+                        np.concatenate([p.faces, [[len(p.vertices) + i for i in range(3)]]])))
+    assert far.extent() > 15 * scene.extent()
+    near_sel = lifted_masks(scene, "v002", masks["v002"], ctx)
+    far_sel = lifted_masks(far, "v002", masks["v002"], ctx)
+    for vid, m in masks.items():
+        assert (near_sel[vid] == far_sel[vid]).all(), vid
+        if m.sum() > 50 and vid != "v002":
+            assert far_sel[vid][m].mean() > 0.5, (vid, far_sel[vid][m].mean())
+            assert (far_sel[vid] & ~m).sum() < 0.1 * m.sum(), (vid, (far_sel[vid] & ~m).sum())
+
+
+def test_select_mesh(box_room, tmp_path):
+    """--select-mesh: the proxy surface inside or within 10 cm of a closed mesh (here the
+    box, 2 cm larger than the object) is selected in every view, and nothing farther; a mesh
+    file that cannot be read is refused with status 2, nothing written."""
+    import trimesh
+
+    from mvframe.core.example import box_mesh
+    from mvframe_inpaint_planes.selection import _proxy_points
+
+    path, _, masks = box_room
+    mesh = tmp_path / "box.ply"
+    v, f = box_mesh(np.array(BOX[0]) - 0.02, np.array(BOX[1]) + 0.02)
+    trimesh.Trimesh(v, f, process=False).export(mesh)
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--select-mesh", mesh, "--dilate", "0",
+                "--out", out)
+    assert p.returncode == 0, p.stderr
+    res, src = Scene.load(out), Scene.load(path)
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    lo, hi = np.array(BOX[0]) - 0.02 - 0.101, np.array(BOX[1]) + 0.02 + 0.101
+    for vid, m in masks.items():
+        sel = res.view(vid).mask("inpainted")
+        if sel is None:  # nothing removed in this view
+            assert not m.any(), vid
+            continue
+        if m.sum() > 50:
+            assert sel[m].mean() > 0.95, (vid, sel[m].mean())
+        # and nothing farther than the tolerance from the mesh: wall and floor in a rim
+        X = _proxy_points(src, src.view(vid), ctx)[sel]
+        assert np.all((X >= lo) & (X <= hi)), vid
+    bad = tmp_path / "bad.ply"
+    bad.write_text("not a mesh")
+    p = run_cli("chain", path, "inpaint", "--select-mesh", bad, "--out", tmp_path / "o2")
+    assert p.returncode == 2 and "--select-mesh" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "o2").exists()
+
+
 def test_inpaint_in_camera_clusters(box_room, tmp_path):
     """--cluster-size 3 splits the 6 views into 2 clusters (3.5): each is inpainted after
     the other (the second reuses the first's rectified results), the box is still gone in

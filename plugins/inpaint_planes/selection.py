@@ -10,6 +10,15 @@ import numpy as np
 
 import mvframe
 
+#: proxy surface this close in front of a --select-box still counts as inside (metres)
+BOX_TOLERANCE_M = 0.05
+#: proxy surface this close to a --select-mesh is selected (metres)
+MESH_TOLERANCE_M = 0.10
+#: a lifted --mask selects proxy points this close to its own points (metres), or
+#: LIFT_SPACINGS times the drawn mask's pixel spacing on the surface where that is larger
+LIFT_TOLERANCE_M = 0.10
+LIFT_SPACINGS = 1.5
+
 
 def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:
     """Binary dilation by a disc of radius ``pixels``."""
@@ -51,7 +60,7 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
             f"--select-box: the box contains the camera of view {inside[0]!r}"
             + (f" and {len(inside) - 1} more" if len(inside) > 1 else "")
             + " (all of its pixels would be selected); make the box smaller")
-    tol = 0.002 * scene.extent()  # proxy surface this close in front of the box counts
+    tol = mvframe.units.scene_units(scene)(BOX_TOLERANCE_M)
     out = {}
     for v in views:
         o, d = v.camera.rays()
@@ -68,8 +77,9 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
 
 def mesh_masks(scene: mvframe.Scene, mesh_path: Path, ctx: mvframe.RunContext,
                tolerance: float | None = None) -> dict[str, np.ndarray]:
-    """Per-view masks of the proxy surface within ``tolerance`` of a selection mesh
-    (a closed mesh: points inside it are selected too)."""
+    """Per-view masks of the proxy surface within ``tolerance`` (scene units; default
+    :data:`MESH_TOLERANCE_M`) of a selection mesh (a closed mesh: points inside it are
+    selected too)."""
     import trimesh
 
     try:
@@ -78,20 +88,28 @@ def mesh_masks(scene: mvframe.Scene, mesh_path: Path, ctx: mvframe.RunContext,
         raise mvframe.InputError(f"--select-mesh {mesh_path}: cannot read ({exc})") from None
     if len(m.faces) == 0:
         raise mvframe.InputError(f"--select-mesh {mesh_path}: the mesh has no triangles")
-    tol = tolerance if tolerance is not None else 0.005 * scene.extent()
+    tol = tolerance if tolerance is not None else \
+        mvframe.units.scene_units(scene)(MESH_TOLERANCE_M)
+    # open3d's ray-casting scene gives the distance to the triangles and, for a closed
+    # mesh, inside / outside by counting crossings (3 rays a point, for rays along edges);
+    # float32 there, so coordinates are taken about the mesh's centre
+    import open3d as o3d
+
+    centre = m.vertices.mean(axis=0)
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor((m.vertices - centre).astype(np.float32)),
+                     o3d.core.Tensor(np.asarray(m.faces, np.uint32)))
     out = {}
     for v in scene.views:
         X = _proxy_points(scene, v, ctx)
         ok = np.isfinite(X[..., 0])
         sel = np.zeros(ok.shape, bool)
         if ok.any():
-            pts = X[ok]
-            inside = m.contains(pts) if m.is_watertight else np.zeros(len(pts), bool)
-            near = np.zeros(len(pts), bool)
-            if not inside.all():
-                _, dist, _ = trimesh.proximity.closest_point(m, pts[~inside])
-                near[~inside] = dist < tol
-            sel[ok] = inside | near
+            q = o3d.core.Tensor((X[ok] - centre).astype(np.float32))
+            near = rs.compute_distance(q).numpy() < tol
+            if m.is_watertight:
+                near |= rs.compute_occupancy(q, nsamples=3).numpy() > 0
+            sel[ok] = near
         out[v.id] = sel
     return out
 
@@ -101,7 +119,10 @@ def lifted_masks(scene: mvframe.Scene, view_id: str, mask: np.ndarray,
                  ) -> dict[str, np.ndarray]:
     """A mask drawn in one view, lifted to 3D through the proxy and reprojected: a pixel of
     another view is selected when its proxy point lies within ``tolerance`` of a lifted
-    point (so occluded parts of the object are not selected)."""
+    point (so occluded parts of the object are not selected). ``tolerance`` is in scene
+    units; by default :data:`LIFT_TOLERANCE_M`, or :data:`LIFT_SPACINGS` times the median
+    distance between the lifted points of neighbouring pixels where that is larger (a
+    mask drawn in a far view samples the surface sparsely)."""
     from scipy.spatial import cKDTree
 
     src = scene.view(view_id)
@@ -109,11 +130,19 @@ def lifted_masks(scene: mvframe.Scene, view_id: str, mask: np.ndarray,
         raise mvframe.InputError(f"--mask: size {mask.shape[::-1]} differs from view "
                                  f"{view_id!r} ({src.camera.width}x{src.camera.height})")
     X = _proxy_points(scene, src, ctx)
-    pts = X[mask & np.isfinite(X[..., 0])]
+    lifted = mask & np.isfinite(X[..., 0])
+    pts = X[lifted]
     if len(pts) == 0:
         raise mvframe.InputError(f"--mask: the mask covers no proxy surface in view "
                                  f"{view_id!r}")
-    tol = tolerance if tolerance is not None else 0.01 * scene.extent()
+    if tolerance is None:
+        steps = [np.linalg.norm(X[:, 1:] - X[:, :-1], axis=-1)[lifted[:, 1:] & lifted[:, :-1]],
+                 np.linalg.norm(X[1:] - X[:-1], axis=-1)[lifted[1:] & lifted[:-1]]]
+        steps = np.concatenate(steps)
+        spacing = float(np.median(steps)) if len(steps) else 0.0
+        tolerance = max(mvframe.units.scene_units(scene)(LIFT_TOLERANCE_M),
+                        LIFT_SPACINGS * spacing)
+    tol = tolerance
     tree = cKDTree(pts)
     out = {view_id: mask.copy()}
     for v in scene.views:
