@@ -152,6 +152,25 @@ def two_label_case(seed: int = 1):
     return costs, colours
 
 
+def test_pairwise_term_is_eq_3_11():
+    """V_pq (a numba loop over the edges) is eq. 3.11, weight * sum_c |I^a_c(p) - I^b_c(q)|
+    and 0 for equal labels, and the photomontage form |I^a(p) - I^b(p)| + |I^a(q) - I^b(q)|,
+    to the last bit of the numpy expressions."""
+    rng = np.random.default_rng(3)
+    n_labels, n, c, e = 5, 300, 3, 2000
+    col = rng.random((n_labels, n, c))
+    lp, lq = rng.integers(0, n_labels, e), rng.integers(0, n_labels, e)
+    p, q = rng.integers(0, n, e), rng.integers(0, n, e)
+    same = lp == lq
+    thesis = np.where(same, 0.0, 0.7 * np.abs(col[lp, p] - col[lq, q]).sum(-1))
+    montage = np.where(same, 0.0, 0.7 * (np.abs(col[lp, p] - col[lq, p]).sum(-1)
+                                         + np.abs(col[lp, q] - col[lq, q]).sum(-1)))
+    costs = np.zeros((n_labels, n))
+    assert np.array_equal(_Energy(costs, col, 0.7, "thesis").pair(lp, lq, p, q), thesis)
+    assert np.array_equal(_Energy(costs, col, 0.7, "photomontage").pair(lp, lq, p, q), montage)
+    assert same.any() and (thesis[same] == 0).all() and (thesis[~same] > 0).all()
+
+
 @pytest.mark.parametrize("mode", ["thesis", "photomontage"])
 def test_mrf_gives_a_clean_boundary_and_never_an_invalid_label(mode):
     costs, colours = two_label_case()

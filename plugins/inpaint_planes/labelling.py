@@ -25,6 +25,7 @@ import logging
 from typing import Any
 
 import maxflow
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -82,13 +83,11 @@ class _Energy:
 
     def pair(self, lp: np.ndarray, lq: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """V_pq for arrays of labels and pixels (E,) -> (E,)."""
-        col = self.colours
-        if self.mode == "thesis":
-            v = np.abs(col[lp, p] - col[lq, q]).sum(axis=-1)
-        else:
-            v = (np.abs(col[lp, p] - col[lq, p]).sum(axis=-1)
-                 + np.abs(col[lp, q] - col[lq, q]).sum(axis=-1))
-        return np.where(lp == lq, 0.0, self.weight * v)
+        out = np.empty(len(p), np.float64)
+        _pair_kernel(self.colours, np.asarray(lp, np.int64), np.asarray(lq, np.int64),
+                     np.asarray(p, np.int64), np.asarray(q, np.int64), self.weight,
+                     self.mode == "thesis", out)
+        return out
 
     def total(self, labels: np.ndarray, p: np.ndarray, q: np.ndarray) -> float:
         """Energy of a flat labelling (N,) (-1 = none) over all pixels and the given edges."""
@@ -98,6 +97,31 @@ class _Energy:
         both = on[p] & on[q]
         pe, qe = p[both], q[both]
         return e + float(self.pair(labels[pe], labels[qe], pe, qe).sum())
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_kernel(col, lp, lq, p, q, weight, thesis, out):
+    """V_pq of eq. 3.11 (``thesis``) or of Agarwala et al.'s photomontage, one edge at a
+    time: the numpy form (fancy indexing of (L, N, C) colours) took a third of the
+    labelling's time on a 16-view street."""
+    nc = col.shape[2]
+    for e in range(len(p)):
+        a, b = lp[e], lq[e]
+        if a == b:
+            out[e] = 0.0
+            continue
+        v = 0.0
+        if thesis:
+            for c in range(nc):
+                v += abs(col[a, p[e], c] - col[b, q[e], c])
+        else:
+            for c in range(nc):
+                v += abs(col[a, p[e], c] - col[b, p[e], c])
+            w = 0.0
+            for c in range(nc):
+                w += abs(col[a, q[e], c] - col[b, q[e], c])
+            v += w
+        out[e] = weight * v
 
 
 def _expand(energy: _Energy, labels: np.ndarray, free: np.ndarray, alpha: int,
