@@ -173,6 +173,27 @@ def test_mask_drawn_in_one_view(box_room, tmp_path):
             assert res.view(vid).mask("inpainted")[m].mean() > 0.75
 
 
+def test_inpaint_views_through_worker_processes(box_room, tmp_path):
+    """The per-view stages (plane labels, write-back) go through the run's executor: with
+    the views spread over two spawned worker processes the result is the same, image for
+    image and mask for mask, as with every view in this process."""
+    path, _, _ = box_room
+    outs = {}
+    for executor in ("serial", "processes"):
+        out = tmp_path / executor
+        p = run_cli("-q", "--threads", "2", "--executor", executor, "chain", path, "inpaint",
+                    "--select-box", box_arg(), "--dilate", "2", "--out", out)
+        assert p.returncode == 0, p.stderr
+        outs[executor] = Scene.load(out)
+    a, b = outs["serial"], outs["processes"]
+    for v in a.views:
+        assert np.array_equal(v.image(), b.view(v.id).image()), v.id
+        for layer in ("inpainted", "inpainted_synthesised"):
+            ma, mb = v.mask(layer), b.view(v.id).mask(layer)
+            assert (ma is None and mb is None) or np.array_equal(ma, mb), (v.id, layer)
+    assert a.metadata["inpaint"]["plane_pixels"] == b.metadata["inpaint"]["plane_pixels"] > 0
+
+
 def test_lifted_mask_tolerance_is_metric(box_room, tmp_path):
     """The lifted mask's tolerance is in metres (10 cm, or 1.5 pixel spacings), not a
     share of the scene's extent: a far stray triangle in the proxy (an outlier of the
@@ -312,7 +333,7 @@ def test_write_back_reads_the_views_own_group_first():
     and the view's own. The write-back reads the view's own group (before, the first in
     the list: on lund another group's coarse grid blurred a whole stretch of road)."""
     from mvframe import Camera
-    from mvframe_inpaint_planes.editor import Inpaint
+    from mvframe_inpaint_planes.editor import _write_back, _WriteBack
     from mvframe_inpaint_planes.extents import ViewData
     from mvframe_inpaint_planes.planes import Plane
     from mvframe_inpaint_planes.rectified import GroupResult, Level
@@ -341,17 +362,9 @@ def test_write_back_reads_the_views_own_group_first():
     results = [group(0.25, 1, {"v1"}),  # another view's group: stripes along y
                group(0.05, 0, {"v0"})]  # the view's own: stripes along x
 
-    class Out:
-        def set_image(self, vid, image):
-            self.image = imageio.linear_to_srgb(image)
-
-        def set_mask(self, vid, name, mask):
-            pass
-
-    out = Out()
     sources = {"v0": Source("v0", cam, np.zeros((48, 64), np.float32), target, vd.srgb)}
-    Inpaint()._write_back(out, "v0", vd, [ground], results, sources)
-    fill = out.image[16:32, 24:40, 0]
+    written = _write_back(_WriteBack("v0", vd, [ground], results, sources))
+    fill = imageio.linear_to_srgb(written.image)[16:32, 24:40, 0]
     along_cols = float(np.abs(np.diff(fill, axis=1)).mean())  # image columns: world x
     along_rows = float(np.abs(np.diff(fill, axis=0)).mean())
     assert along_cols > 4 * along_rows, (along_cols, along_rows)

@@ -65,16 +65,18 @@ def test_no_source_sun(room, tmp_path):
 
 def test_relight_every_view_with_the_shipped_weights(sunny_room, tmp_path):
     """The editor through the CLI: every view relit (changed, finite, same size), the new
-    sun recorded; the same command gives the same images again (weights only, eval mode)."""
+    sun recorded; the same command gives the same images again (weights only, eval mode),
+    also with the views spread over two worker processes (each loads the weights; forked
+    children deadlocked in torch's thread pool before the executor spawned them)."""
     import numpy as np
 
     import mvframe
 
     outs = []
-    for name in ("a", "b"):
+    for name, executor in (("a", "serial"), ("b", "processes")):
         out = tmp_path / name
-        p = run_cli("--threads", "1", "chain", sunny_room, "relight", "--sun", "200,40",
-                    "--out", out)
+        p = run_cli("--threads", "2", "--executor", executor, "chain", sunny_room, "relight",
+                    "--sun", "200,40", "--out", out)
         assert p.returncode == 0, p.stderr
         outs.append(mvframe.Scene.load(out))
     src = mvframe.Scene.load(sunny_room)

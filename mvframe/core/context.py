@@ -28,7 +28,11 @@ class Progress:
 
     def __init__(self, enabled: bool = True, stream=None):
         self.enabled = enabled
-        self.stream = stream or sys.stderr
+        self._stream = stream  # None: sys.stderr when printing (and picklable)
+
+    @property
+    def stream(self):
+        return self._stream or sys.stderr
 
     def track(self, label: str, total: int):
         return _Tracker(self, label, total)
@@ -87,7 +91,11 @@ class ProcessExecutor(Executor):
 
     def __init__(self, workers: int):
         self.workers = workers
-        self._pool = ProcessPoolExecutor(workers)
+        # spawned, not forked: a child forked after torch or numba started their OpenMP
+        # thread pools deadlocks in its first parallel region (the relight editor did)
+        import multiprocessing
+
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
 
     def map(self, fn, items):
         return self._pool.map(fn, items)
@@ -108,6 +116,8 @@ class RayExecutor(Executor):
             raise InputError("--executor ray: Ray is not installed (pip install "
                              "'mvframe[ray]')") from None
         self._ray = ray
+        # a local cluster runs one task per CPU it was given; a remote one, unknown here
+        self.workers = threads if (threads and not address) else 1
         if not ray.is_initialized():
             kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
             if address:
@@ -189,6 +199,20 @@ class RunContext:
             out.append(r)
             tr.advance()
         return out
+
+    def worker(self) -> RunContext:
+        """The context that work run through :meth:`map` uses: the same cache folder, seed,
+        scratch space and logger, a serial executor, no progress lines, and this run's
+        threads shared among the executor's workers. Picklable, so an item may carry it
+        to a process or a Ray worker; the plugin manager is reloaded there on first need
+        (buffer generators looked up by name)."""
+        if self.workdir is None:
+            self.scratch("worker").rmdir()  # fix the scratch root now: workers share it
+        workers = max(1, int(getattr(self.executor, "workers", 1) or 1))
+        return RunContext(executor=Executor(), progress=Progress(enabled=False),
+                          cache_dir=self.cache_dir, seed=self.seed,
+                          threads=max(1, self.threads // workers), logger=self.logger,
+                          workdir=self.workdir)
 
     def scratch(self, name: str = "step") -> Path:
         """A new empty folder for intermediate files of this run."""

@@ -4,6 +4,7 @@ inpainting in shared rectified planes (thesis chapter 3), cluster by cluster (3.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from pydantic import Field, model_validator
 import mvframe
 
 from . import clusters, poisson, resampling, selection
-from .assignment import assign_view, lines_and_bends
+from .assignment import Line3D, assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import clean_proxy, fill_holes
@@ -117,11 +118,14 @@ class Inpaint(mvframe.Editor):
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0}
+        worker = ctx.worker()
         for members in order:
             vids = [scene.views[i].id for i in members]
-            views = {vid: self._view_data(scene, vid, masks.get(vid), planes, lines, same,
-                                          settings.alpha, ctx)
-                     for vid in vids}
+            prepared = ctx.map(_prepare_view, [
+                _ViewTask(scene, vid, masks.get(vid), planes, lines, same, settings.alpha,
+                          cleaned, worker) for vid in vids], label="inpaint views")
+            views = {vid: vd for vid, (vd, _) in zip(vids, prepared, strict=True)}
+            cleaned_depths = {vid: d for vid, (_, d) in zip(vids, prepared, strict=True)}
             regions = [r for vid in vids
                        for r in find_regions(vid, views, planes, alpha=settings.alpha)]
             cell = 4 * max(1e-6, min((np.nanmin(r.footprint) for r in regions),
@@ -131,14 +135,24 @@ class Inpaint(mvframe.Editor):
                         centres=np.array([views[v].camera.center for v in vids]))
             results = [inpaint_group(g, planes, views, settings) for g in groups]
             stats["groups"] += len(groups)
-            sources = {vid: Source(vid, vd.camera, cleaned_depth(cleaned, vd.camera),
+            sources = {vid: Source(vid, vd.camera, cleaned_depths[vid],
                                    vd.target if vd.target.any() else None, vd.srgb)
                        for vid, vd in views.items()}
-            for vid in vids:
-                counts = self._write_back(out, vid, views[vid], planes, results + done,
-                                          sources)
-                for k, n in counts.items():
-                    stats[k] = stats.get(k, 0) + n
+            todo = [vid for vid in vids if views[vid].target.any()]
+            # a few views at a time, so that only their results are held before writing
+            step = 2 * max(1, int(getattr(ctx.executor, "workers", 1) or 1))
+            for i in range(0, len(todo), step):
+                batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
+                         for vid in todo[i:i + step]]
+                for vid, res in zip(todo[i:i + step], ctx.map(_write_back, batch,
+                                                              label="inpaint write-back"),
+                                    strict=True):
+                    out.set_image(vid, res.image)
+                    out.set_mask(vid, "inpainted", res.filled)
+                    out.set_mask(vid, "inpainted_synthesised", res.synthesised)
+                    out.set_mask(vid, "inpainted_reprojected", res.filled & ~res.synthesised)
+                    for k, n in res.counts.items():
+                        stats[k] = stats.get(k, 0) + n
             done += results
         proxy = fill_holes(cleaned, planes, done)
         out.set_proxy(proxy)
@@ -165,116 +179,150 @@ class Inpaint(mvframe.Editor):
                         texture=params.texture,
                         metres_per_unit=units.metres_per_unit, alpha=units(ALPHA_M))
 
-    def _view_data(self, scene, vid, mask, planes, lines, same, tol, ctx) -> ViewData:
-        v = scene.view(vid)
-        depth = ctx.buffers().get("depth", scene, v).data[..., 0]
-        target = mask if mask is not None else np.zeros(depth.shape, bool)
-        # source pixels vote for the closest plane within tol = alpha (planes merged by
-        # eq. 3.1 gather surfaces up to alpha apart, e.g. facades with different setbacks)
-        plane = assign_view(planes, lines, v.camera, depth, target, tol, same=same).plane
-        return ViewData(v.camera, depth, target, plane, view=v)
 
-    def _write_back(self, out, vid, vd: ViewData, planes: list[Plane],
-                    results: list[GroupResult], sources: dict[str, Source]) -> dict[str, int]:
-        """Fill the view's target pixels (3.4.4): first from the other views that see their
-        cleaned-proxy point (reproject.py), then the rest from the rectified results;
-        Poisson blend with the surroundings, record which were synthesised. Returns the
-        pixel counts of each kind (reprojected, plane, membrane)."""
-        if not vd.target.any():
-            return {}
-        cam = vd.camera
-        image = vd.srgb()
-        filled = np.zeros(vd.target.shape, bool)
-        synth = np.zeros(vd.target.shape, bool)
-        new = image.copy()
-        rows, cols = np.nonzero(vd.target)
-        uv = np.stack([cols + 0.5, rows + 0.5], -1)
-        vals, ok = reproject_fill(cam, vd.target, sources[vid].depth,
-                                  [s for k, s in sources.items() if k != vid])
-        new[rows[ok], cols[ok]] = vals[ok]
-        filled[rows[ok], cols[ok]] = True
-        reproj = filled.copy()
-        n_reproj = int(ok.sum())
-        # the groups made from this view's own target regions first: groups of the same
-        # plane overlap (3.4.1.1 groups regions that overlap by 20 %, and a far view's
-        # E_t spans metres of ground), and another view's group, sized for that view, may
-        # cover these pixels at a fraction of the resolution they need (lund: a whole
-        # 84 000-pixel stretch of road read from 50 x 14 pixels of another group's grid)
-        for res in sorted(results, key=lambda r: vid not in r.views):
-            if not res.levels[0].sampled.any():
-                # nothing of the plane was seen around the target: PatchMatch had no
-                # source and its "synthesis" is empty; the membrane fill below does better
+@dataclass(frozen=True)
+class _ViewTask:
+    """One view of a camera cluster to prepare, for the executor."""
+
+    scene: mvframe.Scene
+    vid: str
+    mask: np.ndarray | None
+    planes: list[Plane]
+    lines: list[Line3D]
+    same: np.ndarray
+    tol: float
+    cleaned: mvframe.Proxy
+    ctx: mvframe.RunContext
+
+
+def _prepare_view(t: _ViewTask) -> tuple[ViewData, np.ndarray]:
+    """A view's proxy depth, target and plane labels (3.3.2), and its depth on the cleaned
+    proxy (3.4.3.3), which the write-back reprojects through."""
+    v = t.scene.view(t.vid)
+    depth = t.ctx.buffers().get("depth", t.scene, v).data[..., 0]
+    target = t.mask if t.mask is not None else np.zeros(depth.shape, bool)
+    # source pixels vote for the closest plane within tol = alpha (planes merged by
+    # eq. 3.1 gather surfaces up to alpha apart, e.g. facades with different setbacks)
+    plane = assign_view(t.planes, t.lines, v.camera, depth, target, t.tol, same=t.same).plane
+    return ViewData(v.camera, depth, target, plane, view=v), cleaned_depth(t.cleaned, v.camera)
+
+
+@dataclass(frozen=True)
+class _WriteBack:
+    """One view's write-back (3.4.4), for the executor: the rectified results of every
+    group so far and the cluster's views as sources."""
+
+    vid: str
+    view: ViewData
+    planes: list[Plane]
+    results: list[GroupResult]
+    sources: dict[str, Source]
+
+
+@dataclass(frozen=True)
+class _Written:
+    image: np.ndarray  # linear RGB
+    filled: np.ndarray
+    synthesised: np.ndarray
+    counts: dict[str, int]
+
+
+def _write_back(t: _WriteBack) -> _Written:
+    """Fill the view's target pixels (3.4.4): first from the other views that see their
+    cleaned-proxy point (reproject.py), then the rest from the rectified results;
+    Poisson blend with the surroundings, record which were synthesised and count the
+    pixels of each kind (reprojected, plane, membrane)."""
+    vid, vd, planes, results, sources = t.vid, t.view, t.planes, t.results, t.sources
+    cam = vd.camera
+    image = vd.srgb()
+    filled = np.zeros(vd.target.shape, bool)
+    synth = np.zeros(vd.target.shape, bool)
+    new = image.copy()
+    rows, cols = np.nonzero(vd.target)
+    uv = np.stack([cols + 0.5, rows + 0.5], -1)
+    vals, ok = reproject_fill(cam, vd.target, sources[vid].depth,
+                              [s for k, s in sources.items() if k != vid])
+    new[rows[ok], cols[ok]] = vals[ok]
+    filled[rows[ok], cols[ok]] = True
+    reproj = filled.copy()
+    n_reproj = int(ok.sum())
+    # the groups made from this view's own target regions first: groups of the same
+    # plane overlap (3.4.1.1 groups regions that overlap by 20 %, and a far view's
+    # E_t spans metres of ground), and another view's group, sized for that view, may
+    # cover these pixels at a fraction of the resolution they need (lund: a whole
+    # 84 000-pixel stretch of road read from 50 x 14 pixels of another group's grid)
+    for res in sorted(results, key=lambda r: vid not in r.views):
+        if not res.levels[0].sampled.any():
+            # nothing of the plane was seen around the target: PatchMatch had no
+            # source and its "synthesis" is empty; the membrane fill below does better
+            continue
+        on = (vd.plane[rows, cols] == res.plane) & ~filled[rows, cols]
+        if not on.any():
+            continue
+        plane = planes[res.plane]
+        fp = np.nan_to_num(footprint(cam, plane, uv[on]), nan=np.inf)
+        # each pixel reads the coarsest level that is still as fine as its footprint
+        # (3.4.1.2), the finest where none is; a pixel that level does not know tries
+        # the next coarser one
+        sizes = np.array([lv.grid.pixel_size for lv in res.levels])
+        lev = np.maximum(np.searchsorted(sizes, fp, side="right") - 1, 0)
+        idx_on = np.flatnonzero(on)
+        for li, level in enumerate(res.levels):
+            pos = np.flatnonzero(lev == li)
+            if li + 1 < len(res.levels):
+                lev[pos] = li + 1  # what this level leaves goes to the next
+            sel = idx_on[pos]
+            if not len(sel):
                 continue
-            on = (vd.plane[rows, cols] == res.plane) & ~filled[rows, cols]
-            if not on.any():
+            H = level.grid.homography_from(cam)
+            coords, jac = resampling.homography_points(H, uv[sel], front=False)
+            g = level.grid
+            inside = ((coords[:, 0] >= 0) & (coords[:, 0] < g.width) & (coords[:, 1] >= 0)
+                      & (coords[:, 1] < g.height))
+            ci = np.clip(coords[:, 0].astype(int), 0, g.width - 1)
+            cr = np.clip(coords[:, 1].astype(int), 0, g.height - 1)
+            known = inside & (level.sampled[cr, ci] | level.synthesised[cr, ci])
+            if not known.any():
                 continue
-            plane = planes[res.plane]
-            fp = np.nan_to_num(footprint(cam, plane, uv[on]), nan=np.inf)
-            # each pixel reads the coarsest level that is still as fine as its footprint
-            # (3.4.1.2), the finest where none is; a pixel that level does not know tries
-            # the next coarser one
-            sizes = np.array([lv.grid.pixel_size for lv in res.levels])
-            lev = np.maximum(np.searchsorted(sizes, fp, side="right") - 1, 0)
-            idx_on = np.flatnonzero(on)
-            for li, level in enumerate(res.levels):
-                pos = np.flatnonzero(lev == li)
-                if li + 1 < len(res.levels):
-                    lev[pos] = li + 1  # what this level leaves goes to the next
-                sel = idx_on[pos]
-                if not len(sel):
-                    continue
-                H = level.grid.homography_from(cam)
-                coords, jac = resampling.homography_points(H, uv[sel], front=False)
-                g = level.grid
-                inside = ((coords[:, 0] >= 0) & (coords[:, 0] < g.width) & (coords[:, 1] >= 0)
-                          & (coords[:, 1] < g.height))
-                ci = np.clip(coords[:, 0].astype(int), 0, g.width - 1)
-                cr = np.clip(coords[:, 1].astype(int), 0, g.height - 1)
-                known = inside & (level.sampled[cr, ci] | level.synthesised[cr, ci])
-                if not known.any():
-                    continue
-                have = level.sampled | level.synthesised
-                vals, _ = resampling.ewa_sample(level.image, coords[known, None],
-                                                jac[known, None], mask=have)
-                vals = vals[:, 0]
-                retry = ~np.isfinite(vals).all(-1)
-                if retry.any():  # at the edge of the known area: renormalise what is there
-                    again, _ = resampling.ewa_sample(
-                        level.image, coords[known][retry, None], jac[known][retry, None],
-                        mask=have, min_coverage=0.2)
-                    vals[retry] = again[:, 0]
-                okv = np.isfinite(vals).all(-1)
-                s = sel[known][okv]
-                lev[pos[known][okv]] = -1  # done
-                new[rows[s], cols[s]] = vals[okv]
-                filled[rows[s], cols[s]] = True
-                synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]
-        planar = filled & ~reproj
-        rest = vd.target & ~filled
-        if planar.any():
-            # the reprojected pixels are the background itself: they join the boundary the
-            # synthesised ones are blended into; the target pixels nothing filled still hold
-            # the removed object, and must not (they bled its red into the box room's fill)
-            base = image.copy()
-            base[reproj] = new[reproj]
-            guide = _extend(new, planar)
-            base[rest] = guide[rest]
-            new = poisson.blend_into(base, guide, planar)
-        membrane = 0
-        if rest.any():
-            # pixels no rectified image covers (slivers at plane boundaries): membrane fill
-            # from their surroundings, recorded as synthesised
-            new = poisson.poisson_blend(new, rest, np.zeros_like(new))
-            filled |= rest
-            synth |= rest
-            membrane = int(rest.sum())
-        plane_px = int(vd.target.sum()) - n_reproj - membrane
-        out.set_image(vid, mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)))
-        out.set_mask(vid, "inpainted", filled)
-        out.set_mask(vid, "inpainted_synthesised", synth & filled)
-        out.set_mask(vid, "inpainted_reprojected", filled & ~synth)
-        return {"reprojected_pixels": n_reproj, "plane_pixels": plane_px,
-                "membrane_pixels": membrane}
+            have = level.sampled | level.synthesised
+            vals, _ = resampling.ewa_sample(level.image, coords[known, None],
+                                            jac[known, None], mask=have)
+            vals = vals[:, 0]
+            retry = ~np.isfinite(vals).all(-1)
+            if retry.any():  # at the edge of the known area: renormalise what is there
+                again, _ = resampling.ewa_sample(
+                    level.image, coords[known][retry, None], jac[known][retry, None],
+                    mask=have, min_coverage=0.2)
+                vals[retry] = again[:, 0]
+            okv = np.isfinite(vals).all(-1)
+            s = sel[known][okv]
+            lev[pos[known][okv]] = -1  # done
+            new[rows[s], cols[s]] = vals[okv]
+            filled[rows[s], cols[s]] = True
+            synth[rows[s], cols[s]] = level.synthesised[cr[known][okv], ci[known][okv]]
+    planar = filled & ~reproj
+    rest = vd.target & ~filled
+    if planar.any():
+        # the reprojected pixels are the background itself: they join the boundary the
+        # synthesised ones are blended into; the target pixels nothing filled still hold
+        # the removed object, and must not (they bled its red into the box room's fill)
+        base = image.copy()
+        base[reproj] = new[reproj]
+        guide = _extend(new, planar)
+        base[rest] = guide[rest]
+        new = poisson.blend_into(base, guide, planar)
+    membrane = 0
+    if rest.any():
+        # pixels no rectified image covers (slivers at plane boundaries): membrane fill
+        # from their surroundings, recorded as synthesised
+        new = poisson.poisson_blend(new, rest, np.zeros_like(new))
+        filled |= rest
+        synth |= rest
+        membrane = int(rest.sum())
+    plane_px = int(vd.target.sum()) - n_reproj - membrane
+    return _Written(mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)), filled,
+                    synth & filled, {"reprojected_pixels": n_reproj,
+                                     "plane_pixels": plane_px, "membrane_pixels": membrane})
 
 
 def _extend(content: np.ndarray, region: np.ndarray) -> np.ndarray:

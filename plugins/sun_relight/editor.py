@@ -3,7 +3,9 @@ shadows removed and new ones cast consistently, by the geometry-aware network of
 
 from __future__ import annotations
 
+import functools
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +80,33 @@ def weights_file(params) -> Path:
     return p
 
 
+@dataclass(frozen=True)
+class _ViewTask:
+    """One view to relight, for the executor: the scene (its proxy and images are read
+    where the task runs), the suns, and the weights file (loaded once per process)."""
+
+    scene: mvframe.Scene
+    view_id: str
+    source: tuple[float, float, float]
+    target: tuple[float, float, float]
+    cloudiness: float
+    weights: Path
+    ctx: mvframe.RunContext
+
+
+@functools.lru_cache(maxsize=2)
+def _model(weights: Path):
+    from .network import load_weights
+
+    return load_weights(weights)[0]
+
+
+def _relight_task(task: _ViewTask) -> np.ndarray:
+    view = task.scene.view(task.view_id)
+    return relight_view(task.scene, view, np.asarray(task.source), np.asarray(task.target),
+                        task.cloudiness, _model(task.weights), task.ctx)
+
+
 def relight_view(scene, view, source, target, cloudiness, model, ctx, image=None):
     """The relit linear image (H, W, 3) of one view (or of ``image`` seen from it)."""
     from .network import predict
@@ -127,11 +156,12 @@ class Relight(mvframe.Editor):
         model, meta = load_weights(wfile)
         out = ctx.derive(scene, self.name)
         views = [v for v in scene.views if params.view in (None, v.id)]
-        tr = ctx.progress.track("relight", len(views))
-        for v in views:
-            out.set_image(v.id, relight_view(scene, v, source, target, params.cloudiness,
-                                             model, ctx))
-            tr.advance()
+        worker = ctx.worker()
+        tasks = [_ViewTask(scene, v.id, tuple(source), tuple(target), params.cloudiness,
+                           wfile, worker) for v in views]
+        for vid, image in zip([v.id for v in views], ctx.map(_relight_task, tasks,
+                                                               label="relight"), strict=True):
+            out.set_image(vid, image)
         out.lighting = mvframe.Lighting(sun=mvframe.Sun(direction=target),
                                         sky=scene.lighting.sky,
                                         indoor_lights=scene.lighting.indoor_lights)
