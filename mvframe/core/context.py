@@ -190,10 +190,14 @@ class RunContext:
                    cache_dir=Path(cache_dir) if cache_dir else default_cache_dir(),
                    seed=seed, threads=threads, workdir=workdir, plugins=plugins)
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T], label: str = "") -> list[R]:
-        """Run ``fn`` on every item through the executor, with progress; ordered results."""
+    def map(self, fn: Callable[[T], R], items: Sequence[T], label: str = "",
+            tracker: Any = None) -> list[R]:
+        """Run ``fn`` on every item through the executor, with progress; ordered results.
+        ``tracker``: a ``progress.track(...)`` to advance instead of a new one (work mapped
+        in batches, each batch's results written before the next is computed)."""
         items = list(items)
-        tr = self.progress.track(label or getattr(fn, "__name__", "work"), len(items))
+        tr = tracker or self.progress.track(label or getattr(fn, "__name__", "work"),
+                                            len(items))
         out = []
         for r in self.executor.map(fn, items):
             out.append(r)

@@ -141,12 +141,16 @@ class Inpaint(mvframe.Editor):
             todo = [vid for vid in vids if views[vid].target.any()]
             # a few views at a time, so that only their results are held before writing
             step = 2 * max(1, int(getattr(ctx.executor, "workers", 1) or 1))
+            tracker = ctx.progress.track("inpaint write-back", len(todo))
             for i in range(0, len(todo), step):
                 batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
                          for vid in todo[i:i + step]]
-                for vid, res in zip(todo[i:i + step], ctx.map(_write_back, batch,
-                                                              label="inpaint write-back"),
-                                    strict=True):
+                if _parallel_numba_ok(ctx):
+                    written = ctx.map(_write_back, batch, tracker=tracker)
+                else:
+                    written = [_write_back(t) for t in batch]
+                    tracker.advance(len(batch))
+                for vid, res in zip(todo[i:i + step], written, strict=True):
                     out.set_image(vid, res.image)
                     out.set_mask(vid, "inpainted", res.filled)
                     out.set_mask(vid, "inpainted_synthesised", res.synthesised)
@@ -178,6 +182,21 @@ class Inpaint(mvframe.Editor):
                         patch_size=params.patch_size, seed=params.seed,
                         texture=params.texture,
                         metres_per_unit=units.metres_per_unit, alpha=units(ALPHA_M))
+
+
+def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
+    """Whether the write-back's numba kernels may run in several threads at once: not with
+    numba's fallback ``workqueue`` threading layer (no OpenMP or TBB on the machine), which
+    aborts the process on concurrent parallel launches; processes and Ray workers each
+    have their own."""
+    if getattr(ctx.executor, "kind", "") != "threads":
+        return True
+    import numba
+
+    try:
+        return numba.threading_layer() != "workqueue"
+    except ValueError:  # no parallel kernel has run yet in this process
+        return True
 
 
 @dataclass(frozen=True)
