@@ -31,6 +31,8 @@ class InpaintBenchParams(mvframe.Params):
     views: int = Field(0, ge=0, description="evaluate only the first N views (0: all)")
     methods: str = Field("planes,telea,patchmatch_per_view,reprojection_only",
                          description="methods to run, comma-separated")
+    shadows: Literal["keep", "remove"] = Field(
+        "keep", description="the editor's --shadows for `planes` (the baselines keep them)")
 
 
 def _true_background(gt: Path) -> mvframe.Proxy:
@@ -182,7 +184,8 @@ class InpaintBenchmark(mvframe.Benchmark):
         for method in methods:
             depth_err = None
             if method == "planes":
-                ip = InpaintParams(layer=params.layer, dilate=params.dilate, seed=ctx.seed)
+                ip = InpaintParams(layer=params.layer, dilate=params.dilate, seed=ctx.seed,
+                                   shadows=params.shadows)
 
                 def run_planes(ip=ip):
                     return Inpaint().apply(scene, ip, ctx)

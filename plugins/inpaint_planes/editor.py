@@ -6,17 +6,18 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
 import mvframe
 
-from . import clusters, poisson, resampling, selection
+from . import clusters, poisson, resampling, selection, shading
 from .assignment import Line3D, assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
-from .proxyfill import clean_proxy, fill_holes
+from .proxyfill import fill_holes, kept_faces, submesh
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
 from .reproject import Source, cleaned_depth, reproject_fill
@@ -49,6 +50,12 @@ class InpaintParams(mvframe.Params):
                           "image in pixels")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
     gamma: float = Field(10.0, ge=0, description="weight of the proxy distance in eq. 3.8")
+    shadows: Literal["keep", "remove"] = Field(
+        "keep", description="the removed objects' cast shadows and the sky they hid from "
+        "their surroundings: 'keep' leaves them, as chapter 3 does; 'remove' undoes both in "
+        "every view through the proxy (needs the sun direction in the scene's lighting, "
+        "and proxy surface around the objects: it helps with accurate geometry and hurts "
+        "on a sparse reconstruction, docs/inpaint.md)")
     seed: int = Field(0, description="random seed")
 
     @model_validator(mode="after")
@@ -67,7 +74,8 @@ class InpaintParams(mvframe.Params):
 class Inpaint(mvframe.Editor):
     """Remove objects from every view consistently by inpainting in rectified planes
     (thesis chapter 3). Writes the inpainted images, the inpainted proxy and the mask
-    layers ``inpainted``, ``inpainted_reprojected`` and ``inpainted_synthesised``."""
+    layers ``inpainted``, ``inpainted_reprojected`` and ``inpainted_synthesised`` (and
+    ``shadow_removed`` with ``--shadows remove``)."""
 
     name = "inpaint"
     summary = "multi-view object removal in rectified planes (thesis ch. 3)"
@@ -76,6 +84,9 @@ class Inpaint(mvframe.Editor):
     demo_params = {"layer": "removable", "dilate": 3}
 
     def check(self, scene: mvframe.Scene, params: InpaintParams) -> None:
+        if params.shadows == "remove" and scene.lighting.sun is None:
+            raise mvframe.InputError("inpaint --shadows remove: the scene's lighting has no "
+                                     "sun direction (scene.json lighting.sun)")
         if params.mask_view is not None:
             scene.view(params.mask_view)
             if not Path(params.mask).is_file():
@@ -110,20 +121,24 @@ class Inpaint(mvframe.Editor):
         settings = self._settings(units, params)
         near = settings.alpha
         lines, same = lines_and_bends(planes, near=near)
-        cleaned = clean_proxy(scene, masks, ctx)
+        keep = kept_faces(scene, masks, ctx)
+        cleaned = submesh(scene.proxy, keep)
+        shaded = self._shading(scene, out, params, masks, cleaned, keep, units, ctx)
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
         stats = {"metres_per_unit": units.metres_per_unit, "units_from": units.source,
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
-                 "membrane_pixels": 0}
+                 "membrane_pixels": 0, "shadow_views": len(shaded.vids),
+                 "sun_sky_ratio": shaded.k.tolist() if shaded.k is not None else None}
         worker = ctx.worker()
         for members in order:
             vids = [scene.views[i].id for i in members]
             prepared = ctx.map(_prepare_view, [
                 _ViewTask(scene, vid, masks.get(vid), planes, lines, same, settings.alpha,
-                          cleaned, worker) for vid in vids], label="inpaint views")
+                          cleaned, worker, out.view(vid) if vid in shaded.vids else None)
+                for vid in vids], label="inpaint views")
             views = {vid: vd for vid, (vd, _) in zip(vids, prepared, strict=True)}
             cleaned_depths = {vid: d for vid, (_, d) in zip(vids, prepared, strict=True)}
             regions = [r for vid in vids
@@ -177,6 +192,41 @@ class Inpaint(mvframe.Editor):
             m = selection.layer_masks(scene, params.layer)
         return {vid: selection.dilate(mask, params.dilate) for vid, mask in m.items()}
 
+    def _shading(self, scene, out, params: InpaintParams, masks, cleaned, keep, units,
+                 ctx) -> _Shaded:
+        """Undo the removed objects' cast shadows and sky occlusion in every view
+        (shading.py): the corrected images go to ``out`` (the later stages read them
+        there), with a ``shadow_removed`` mask layer of what changed."""
+        sun = scene.lighting.sun
+        if params.shadows == "keep" or sun is None or keep.all():
+            return _Shaded(set(), None)
+        d = np.asarray(sun.direction, float)
+        offset = units(shading.OFFSET_M)
+        bounce = shading.bounce_ratio(scene, cleaned)
+        k = shading.sun_sky_ratio(scene, masks, cleaned, d, offset, bounce, seed=params.seed)
+        ctx.logger.info("inpaint: sun-to-sky ratio %s, surfaces-to-sky %.3f",
+                        np.round(k, 2).tolist(), bounce)
+        light = shading.Lighting(sun=d, k=k, cleaned=cleaned,
+                                 removed=submesh(scene.proxy, ~keep), offset=offset,
+                                 reach=units(shading.AO_REACH_M), bounce=bounce)
+        done = _Shaded(set(), k)
+        vids = [v.id for v in scene.views]
+        step = 2 * max(1, int(getattr(ctx.executor, "workers", 1) or 1))
+        tracker = ctx.progress.track("inpaint shadows", len(vids))
+        for i in range(0, len(vids), step):
+            batch = vids[i:i + step]
+            res = ctx.map(shading.shade_view, [
+                shading.ShadeTask(scene.view(v), masks.get(v), light, params.seed)
+                for v in batch], tracker=tracker)
+            for vid, r in zip(batch, res, strict=True):
+                if r is not None:
+                    out.set_image(vid, r[0])
+                    out.set_mask(vid, "shadow_removed", r[1])
+                    done.vids.add(vid)
+                    if r[2].any():  # too dark to brighten: filled with the selection
+                        masks[vid] = r[2] if masks.get(vid) is None else masks[vid] | r[2]
+        return done
+
     def _settings(self, units: mvframe.units.Units, params: InpaintParams) -> Settings:
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
                         patch_size=params.patch_size, seed=params.seed,
@@ -200,6 +250,14 @@ def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
 
 
 @dataclass(frozen=True)
+class _Shaded:
+    """The views whose images the shading stage corrected, and its sun-to-sky ratio."""
+
+    vids: set[str]
+    k: np.ndarray | None
+
+
+@dataclass(frozen=True)
 class _ViewTask:
     """One view of a camera cluster to prepare, for the executor."""
 
@@ -212,6 +270,7 @@ class _ViewTask:
     tol: float
     cleaned: mvframe.Proxy
     ctx: mvframe.RunContext
+    image_view: mvframe.View | None = None  # where the image is, if not the scene's
 
 
 def _prepare_view(t: _ViewTask) -> tuple[ViewData, np.ndarray]:
@@ -223,7 +282,8 @@ def _prepare_view(t: _ViewTask) -> tuple[ViewData, np.ndarray]:
     # source pixels vote for the closest plane within tol = alpha (planes merged by
     # eq. 3.1 gather surfaces up to alpha apart, e.g. facades with different setbacks)
     plane = assign_view(t.planes, t.lines, v.camera, depth, target, t.tol, same=t.same).plane
-    return ViewData(v.camera, depth, target, plane, view=v), cleaned_depth(t.cleaned, v.camera)
+    return (ViewData(v.camera, depth, target, plane, view=t.image_view or v),
+            cleaned_depth(t.cleaned, v.camera))
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,24 @@ MAX_PATCH_SIDE = 512
 
 def clean_proxy(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.RunContext,
                 rel_tol: float = 0.02) -> mvframe.Proxy:
-    """The proxy without the selected objects.
+    """The proxy without the selected objects (see :func:`kept_faces`)."""
+    return submesh(scene.proxy, kept_faces(scene, masks, ctx, rel_tol))
+
+
+def submesh(proxy: mvframe.Proxy, keep: np.ndarray) -> mvframe.Proxy:
+    """The faces of ``proxy`` where ``keep`` (bool, per face), with their attributes."""
+    V = proxy.vertices
+    used = np.unique(proxy.faces[keep])
+    remap = np.full(len(V), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    extra = {k: getattr(proxy, k)[used] for k in ("vertex_colors", "albedo", "confidence")
+             if getattr(proxy, k) is not None}
+    return mvframe.Proxy(V[used], remap[proxy.faces[keep]], **extra)
+
+
+def kept_faces(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.RunContext,
+               rel_tol: float = 0.02) -> np.ndarray:
+    """Which faces of the proxy the cleaning keeps (bool, per face).
 
     A vertex that projects (unoccluded) into a target of some view is potentially invalid;
     one that projects into a source pixel of some view is visible; vertices potentially
@@ -43,13 +60,7 @@ def clean_proxy(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe
         maybe_invalid[idx[tgt]] = True
         visible[idx[~tgt]] = True
     invalid = maybe_invalid & ~visible
-    keep = ~invalid[proxy.faces].any(axis=1)
-    used = np.unique(proxy.faces[keep])
-    remap = np.full(len(V), -1, np.int64)
-    remap[used] = np.arange(len(used))
-    extra = {k: getattr(proxy, k)[used] for k in ("vertex_colors", "albedo", "confidence")
-             if getattr(proxy, k) is not None}
-    return mvframe.Proxy(V[used], remap[proxy.faces[keep]], **extra)
+    return ~invalid[proxy.faces].any(axis=1)
 
 
 def plane_patch(plane: Plane, box: np.ndarray, spacing: float):

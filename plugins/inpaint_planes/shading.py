@@ -1,0 +1,323 @@
+"""What the removed objects did to the light around them, undone (beyond chapter 3).
+
+A parked car darkens the road around it: it hides part of the sky from the ground near
+it (ambient occlusion) and, in the sun, casts a shadow. Chapter 3 removes the car and
+keeps both. So every view still shows a dark halo, and every fill copies it: the road
+under the car is synthesised from the darkened road beside it. Our benches score against
+the object-free truth, which has neither, and so would a user.
+
+The model is Lambertian: a surface of albedo a, sunlit with visibility s in {0, 1} and
+cosine c = max(0, n . l), and seeing a sky fraction V (cosine-weighted), has radiance
+
+    I = a (k s c + V)
+
+where k is the ratio of the sun's irradiance to the whole sky's (per colour channel).
+Removing the object changes s and V but not a, so each source pixel outside the masks
+is multiplied by
+
+    G = (k s' c + V') / (k s c + V),
+
+s, V with the proxy (the object in it), s', V' with the cleaned proxy of 3.4.3.3 (the
+object's faces removed). V, V' come from the same cosine-weighted rays, on a grid of
+every :data:`AO_STRIDE`-th pixel within :data:`AO_REACH_M` of the removed geometry,
+smoothed and interpolated; s, s' per pixel. G is clipped to [1, :data:`MAX_GAIN`]
+(removing an occluder only adds light). k is estimated once per scene from sunlit and
+shadowed ground seen away from the objects (:func:`sun_sky_ratio`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+import mvframe
+
+#: how far from the removed geometry the sky occlusion is recomputed, metres
+AO_REACH_M = 2.5
+#: the sky occlusion is sampled every AO_STRIDE pixels, then interpolated
+AO_STRIDE = 4
+#: cosine-weighted rays per sample
+AO_RAYS = 96
+#: ray origins leave the surface by this much, metres
+OFFSET_M = 0.02
+#: the most a pixel is brightened
+MAX_GAIN = 4.0
+#: pixels the model would brighten more than this are filled with the selection instead
+FILL_GAIN = 1.5
+#: sun-to-sky ratio where the scene shows no sunlit and shadowed ground to measure it
+DEFAULT_K = 3.0
+#: surfaces-to-sky radiance ratio where the views show too little sky to measure it
+DEFAULT_BOUNCE = 0.3
+
+
+def _hemisphere(n_rays: int) -> np.ndarray:
+    """``n_rays`` cosine-weighted directions about +z (Hammersley points, (N, 3))."""
+    i = np.arange(n_rays)
+    u1 = (i + 0.5) / n_rays
+    bits = i.copy().astype(np.uint32)
+    bits = ((bits << 16) | (bits >> 16)) & 0xFFFFFFFF
+    bits = ((bits & 0x55555555) << 1) | ((bits & 0xAAAAAAAA) >> 1)
+    bits = ((bits & 0x33333333) << 2) | ((bits & 0xCCCCCCCC) >> 2)
+    bits = ((bits & 0x0F0F0F0F) << 4) | ((bits & 0xF0F0F0F0) >> 4)
+    bits = ((bits & 0x00FF00FF) << 8) | ((bits & 0xFF00FF00) >> 8)
+    u2 = bits.astype(np.float64) / 2.0 ** 32
+    r = np.sqrt(u1)
+    phi = 2 * np.pi * u2
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], -1)
+
+
+def sky_light(points: np.ndarray, normals: np.ndarray, cleaned: mvframe.Proxy,
+              removed: mvframe.Proxy | None, offset: float, bounce: float,
+              n_rays: int = AO_RAYS, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Light from the hemisphere of ``points`` (N, 3), normals (N, 3), without and with
+    the removed objects, in units of the sky's: the mean over cosine-weighted rays of 1
+    for a ray that reaches the sky, ``bounce`` for one that meets the scene (the light
+    its surfaces send back, relative to the sky's), 0 for one that meets a removed object
+    first (a dark occluder). The same rays for both, each sample's set turned about its
+    normal at random (seeded)."""
+    n = len(points)
+    e_clean, e_obj = np.zeros(n), np.zeros(n)
+    if not n:
+        return e_clean, e_obj
+    rng = np.random.default_rng(seed)
+    local = _hemisphere(n_rays)
+    t = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    b1 = np.cross(normals, t)
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    b2 = np.cross(normals, b1)
+    ang = rng.uniform(0, 2 * np.pi, n)
+    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    b1, b2 = c * b1 + s * b2, -s * b1 + c * b2
+    origins = points + offset * normals
+    chunk = max(1, 400_000 // n_rays)
+    for a in range(0, n, chunk):
+        sl = slice(a, min(n, a + chunk))
+        d = (local[None, :, 0:1] * b1[sl, None] + local[None, :, 1:2] * b2[sl, None]
+             + local[None, :, 2:3] * normals[sl, None]).reshape(-1, 3)
+        o = np.repeat(origins[sl], n_rays, axis=0)
+        t_c = cleaned.intersect(o, d).t
+        light = np.where(np.isfinite(t_c), bounce, 1.0)
+        e_clean[sl] = light.reshape(-1, n_rays).mean(axis=1)
+        if removed is not None:
+            t_o = removed.intersect(o, d).t
+            light = np.where(t_o < t_c, 0.0, light)
+        e_obj[sl] = light.reshape(-1, n_rays).mean(axis=1)
+    return e_clean, e_obj
+
+
+def sun_visible(points: np.ndarray, normals: np.ndarray, sun: np.ndarray,
+                occluder: mvframe.Proxy | None, offset: float) -> np.ndarray:
+    """Whether each point sees the sun past ``occluder`` (all True for None)."""
+    if occluder is None or not len(points):
+        return np.ones(len(points), bool)
+    o = points + offset * normals
+    return ~occluder.occluded(o, np.broadcast_to(sun, o.shape).copy())
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """What every view's correction shares: the sun direction (towards the sun, world),
+    the sun-to-sky ratio per channel, the geometry with and without the objects."""
+
+    sun: np.ndarray
+    k: np.ndarray
+    cleaned: mvframe.Proxy
+    removed: mvframe.Proxy
+    offset: float
+    reach: float
+    bounce: float
+
+
+def _view_points(cleaned: mvframe.Proxy, cam: mvframe.Camera):
+    depth, normals = cleaned.render_depth(cam, with_normals=True)
+    h, w = depth.shape
+    ok = np.isfinite(depth)
+    cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    uv = np.stack([cols, rows], -1).reshape(-1, 2)
+    X = cam.unproject(uv, np.where(ok, depth, 1.0).reshape(-1)).reshape(h, w, 3)
+    return X, normals.astype(np.float64), ok
+
+
+def bounce_ratio(scene: mvframe.Scene, cleaned: mvframe.Proxy, views: int = 6) -> float:
+    """The light the scene's surfaces send back relative to the sky's, from the images:
+    the median luminance of the pixels where the cleaned proxy has surface over the median
+    luminance of the sky (pixels without surface whose ray points above the horizon), in
+    [0, 1]; :data:`DEFAULT_BOUNCE` where a view shows too little of either."""
+    up = np.asarray(scene.up, float) / np.linalg.norm(scene.up)
+    step = max(1, len(scene) // views)
+    geo, sky = [], []
+    for view in scene.views[::step][:views]:
+        cam = view.camera
+        depth = cleaned.render_depth(cam)
+        _, d = cam.rays()
+        lum = view.image() @ np.array([0.2126, 0.7152, 0.0722])
+        has = np.isfinite(depth)
+        above = (d.reshape(depth.shape + (3,)) @ up) > 0.05
+        geo.append(lum[has]), sky.append(lum[~has & above])
+    g, k = np.concatenate(geo), np.concatenate(sky)
+    if len(g) < 1000 or len(k) < 1000:
+        return DEFAULT_BOUNCE
+    return float(np.clip(np.median(g) / max(np.median(k), 1e-6), 0.0, 1.0))
+
+
+def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: mvframe.Proxy,
+                  sun: np.ndarray, offset: float, bounce: float, samples: int = 1500,
+                  views: int = 6, seed: int = 0) -> np.ndarray:
+    """k of the module's model, per channel, from the ground of up to ``views`` views
+    (evenly spread): pixels outside the masks whose cleaned-proxy normal is within 25
+    degrees of up, sunlit ones (c > 0.3) against shadowed ones. Both sets have the same
+    albedos on the whole, so k is where median(I / (k c + V)) over the sunlit equals
+    median(I / V) over the shadowed (bisection; monotone in k). :data:`DEFAULT_K` where
+    either set has under 100 pixels."""
+    rng = np.random.default_rng(seed)
+    up = np.asarray(scene.up, float) / np.linalg.norm(scene.up)
+    step = max(1, len(scene) // views)
+    I_all, c_all, V_all, s_all = [], [], [], []
+    for view in scene.views[::step][:views]:
+        X, N, ok = _view_points(cleaned, view.camera)
+        m = masks.get(view.id)
+        sel = ok & (N @ up > np.cos(np.radians(25)))
+        if m is not None:
+            sel &= ~m
+        idx = np.flatnonzero(sel.reshape(-1))
+        if not len(idx):
+            continue
+        idx = rng.choice(idx, min(samples, len(idx)), replace=False)
+        P, Nn = X.reshape(-1, 3)[idx], N.reshape(-1, 3)[idx]
+        img = view.image().reshape(-1, 3)[idx]
+        c = np.maximum(0.0, Nn @ sun)
+        s = sun_visible(P, Nn, sun, cleaned, offset) & (c > 0)
+        V, _ = sky_light(P, Nn, cleaned, None, offset, bounce, n_rays=48, seed=seed)
+        I_all.append(img), c_all.append(c), V_all.append(V), s_all.append(s)
+    if not I_all:
+        return np.full(3, DEFAULT_K)
+    img, c, V, s = (np.concatenate(a) for a in (I_all, c_all, V_all, s_all))
+    lit = s & (c > 0.3) & (V > 0.05)
+    sh = ~s & (V > 0.05)
+    if lit.sum() < 100 or sh.sum() < 100:
+        return np.full(3, DEFAULT_K)
+    k = np.empty(3)
+    for ch in range(3):
+        target = np.median(img[sh, ch] / V[sh])
+        lo, hi = 0.0, 50.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if np.median(img[lit, ch] / (mid * c[lit] + V[lit])) > target:
+                lo = mid
+            else:
+                hi = mid
+        k[ch] = 0.5 * (lo + hi)
+    return k
+
+
+def _smooth_fill(grid: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarray:
+    """Normalised Gaussian smoothing of ``grid`` from its ``known`` cells (NaN where no
+    known cell is near)."""
+    w = cv2.GaussianBlur(known.astype(np.float32), (0, 0), sigma)
+    v = cv2.GaussianBlur(np.where(known, grid, 0).astype(np.float32), (0, 0), sigma)
+    return np.where(w > 1e-3, v / np.maximum(w, 1e-6), np.nan)
+
+
+def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Lighting,
+              seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+    """The gain G (H, W, 3) of the module's model for one view and where it would exceed
+    :data:`MAX_GAIN` (H, W) bool: there the object hid most of the light (the road seen
+    under a car), too little is left to brighten, and the pixels are better filled.
+    None where G is 1 everywhere (no removed geometry near anything the view sees)."""
+    cam = view.camera
+    X, N, ok = _view_points(light.cleaned, cam)
+    h, w = ok.shape
+    src = ok if mask is None else ok & ~mask
+    if not src.any():
+        return None
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(light.removed.vertices)
+    # the object's cast shadow: sun rays from every source point against its faces
+    idx = np.flatnonzero(src.reshape(-1))
+    P, Nn = X.reshape(-1, 3)[idx], N.reshape(-1, 3)[idx]
+    cos = np.maximum(0.0, Nn @ light.sun)
+    facing = cos > 0
+    shadowed_by_obj = np.zeros(len(idx), bool)
+    if facing.any():
+        f = np.flatnonzero(facing)
+        shadowed_by_obj[f] = ~sun_visible(P[f], Nn[f], light.sun, light.removed, light.offset)
+    near = np.isfinite(tree.query(P, distance_upper_bound=light.reach)[0])
+    zone = near | shadowed_by_obj
+    if not zone.any():
+        return None
+    # sun visibility without the object, where it matters
+    s_clean = np.zeros(len(idx), bool)
+    zf = np.flatnonzero(zone & facing)
+    s_clean[zf] = sun_visible(P[zf], Nn[zf], light.sun, light.cleaned, light.offset)
+    s_obj = s_clean & ~shadowed_by_obj
+    # sky visibility on a coarse grid of the zone, with and without the object
+    zone_img = np.zeros(h * w, bool)
+    zone_img[idx[zone]] = True
+    zone_img = zone_img.reshape(h, w)
+    st = AO_STRIDE
+    gh, gw = (h + st - 1) // st, (w + st - 1) // st
+    gr, gc = np.meshgrid(np.minimum(np.arange(gh) * st + st // 2, h - 1),
+                         np.minimum(np.arange(gw) * st + st // 2, w - 1), indexing="ij")
+    gsel = zone_img[gr, gc]
+    V_clean_g = np.ones((gh, gw))
+    V_obj_g = np.ones((gh, gw))
+    if gsel.any():
+        pr, pc = gr[gsel], gc[gsel]
+        Vc, Vo = sky_light(X[pr, pc], N[pr, pc], light.cleaned, light.removed,
+                           light.offset, light.bounce, seed=seed)
+        V_clean_g[gsel], V_obj_g[gsel] = Vc, Vo
+    ratio_g = np.where(gsel, V_obj_g / np.maximum(V_clean_g, 1e-3), 1.0)
+    ratio_g = _smooth_fill(ratio_g, gsel, 1.0)
+    Vc_g = _smooth_fill(V_clean_g, gsel, 1.0)
+    ratio = cv2.resize(np.nan_to_num(ratio_g, nan=1.0).astype(np.float32), (w, h),
+                       interpolation=cv2.INTER_LINEAR)
+    Vc_full = cv2.resize(np.nan_to_num(Vc_g, nan=1.0).astype(np.float32), (w, h),
+                         interpolation=cv2.INTER_LINEAR)
+    # per pixel: G = (k s' c + V') / (k s c + V), V = V' * ratio
+    zi = idx[zone]
+    Vc = np.maximum(Vc_full.reshape(-1)[zi].astype(np.float64), 0.02)
+    Vo = Vc * np.clip(ratio.reshape(-1)[zi], 0.0, 1.0)
+    c = cos[zone]
+    sc = s_clean[zone].astype(np.float64)
+    so = s_obj[zone].astype(np.float64)
+    k = light.k[None, :]
+    num = k * (sc * c)[:, None] + Vc[:, None]
+    den = k * (so * c)[:, None] + Vo[:, None]
+    g = num / np.maximum(den, 1e-3)
+    over = np.zeros(h * w, bool)
+    over[zi] = g.max(axis=1) > FILL_GAIN
+    G = np.ones((h * w, 3))
+    G[zi] = np.clip(g, 1.0, MAX_GAIN)
+    G = G.reshape(h, w, 3)
+    # a hard proxy shadow edge against a soft real one: soften the gain a little
+    G = np.stack([cv2.GaussianBlur(G[..., ch].astype(np.float32), (0, 0), 1.5)
+                  for ch in range(3)], -1)
+    G = np.where(src[..., None], G, 1.0)
+    over = over.reshape(h, w) & src
+    if not (G > 1.01).any() and not over.any():
+        return None
+    return G, over
+
+
+@dataclass(frozen=True)
+class ShadeTask:
+    """One view's correction, for the executor."""
+
+    view: mvframe.View
+    mask: np.ndarray | None
+    light: Lighting
+    seed: int
+
+
+def shade_view(t: ShadeTask) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The view's image with the removed objects' shadow and sky occlusion undone (linear
+    RGB), the pixels it brightened by more than 2 %, and those too dark to brighten
+    (to be filled with the selection); None if unchanged."""
+    res = view_gain(t.view, t.mask, t.light, t.seed)
+    if res is None:
+        return None
+    G, over = res
+    return (t.view.image() * G).astype(np.float32), (G > 1.02).any(-1) & ~over, over

@@ -1,0 +1,181 @@
+"""inpaint --shadows remove: the removed objects' sky occlusion and cast shadow undone
+(plugins/inpaint_planes/shading.py) on analytic scenes."""
+
+import cv2
+import numpy as np
+import pytest
+from inpaint_fixture import make_box_room
+
+from conftest import run_cli, tree_hash
+from mvframe import Camera, Proxy, RunContext, Scene, Sun
+from mvframe.core.example import box_mesh
+from mvframe_inpaint_planes import shading
+from mvframe_inpaint_planes.proxyfill import kept_faces, submesh
+from mvframe_inpaint_planes.selection import layer_masks
+
+W, H = 192, 144
+
+
+def quad(x0, y0, x1, y1, z=0.0):
+    V = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]], float)
+    return Proxy(V, np.array([[0, 1, 2], [0, 2, 3]]))
+
+
+def wall(x, y0, y1, z0, z1):
+    V = np.array([[x, y0, z0], [x, y1, z0], [x, y1, z1], [x, y0, z1]], float)
+    return Proxy(V, np.array([[0, 1, 2], [0, 2, 3]]))
+
+
+def test_sky_light_half_blocked_by_a_wall():
+    ground = quad(-50, -50, 50, 50)
+    obj = wall(0.01, -500, 500, -1, 500)  # a half-space at the point's side
+    P = np.zeros((200, 3)) + [[-0.0, 0.0, 0.0]]
+    P[:, 1] = np.linspace(-5, 5, 200)
+    N = np.tile([0.0, 0.0, 1.0], (200, 1))
+    e_clean, e_obj = shading.sky_light(P, N, ground, obj, offset=1e-3, bounce=0.3)
+    # nothing but sky above open ground; a vertical half-space beside a point hides half
+    # of the cosine-weighted hemisphere (by symmetry)
+    np.testing.assert_allclose(e_clean, 1.0)
+    assert abs(e_obj.mean() - 0.5) < 0.03
+    # with bounce light from a facade in place of the sky on that side
+    e_clean2, _ = shading.sky_light(P, N, Proxy(
+        np.concatenate([ground.vertices, obj.vertices]),
+        np.concatenate([ground.faces, obj.faces + 4])), None, offset=1e-3, bounce=0.3)
+    assert abs(e_clean2.mean() - (0.5 + 0.5 * 0.3)) < 0.03
+
+
+def _lit_scene(tmp_path, k_true=(6.0, 4.0, 2.0), seed=0):
+    """A ground with a box (the object to remove) and a long wall, rendered with the
+    module's own model I = a (k s c + E) at a known k; the box is the mask layer."""
+    ground = quad(-20, -20, 20, 20)
+    bv, bf = box_mesh((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    wv, wf = box_mesh((-8.0, 8.0, 0.0), (8.0, 8.5, 3.0))
+    clean = Proxy(np.concatenate([ground.vertices, wv]),
+                  np.concatenate([ground.faces, wf + 4]))
+    full = Proxy(np.concatenate([clean.vertices, bv]),
+                 np.concatenate([clean.faces, bf + len(clean.vertices)]))
+    box = Proxy(bv, bf)
+    sun = np.array([-0.5, 0.6, 0.4])
+    sun /= np.linalg.norm(sun)
+    cams = [Camera.look_at(f"v{i}", [6 * np.cos(a), -7 + np.sin(a), 4.0], [0.3, 0.5, 0.3],
+                           (0, 0, 1), W, H, fov_x_degrees=70.0)
+            for i, a in enumerate(np.linspace(-0.6, 0.6, 4))]
+    rng = np.random.default_rng(seed)
+    staging = tmp_path / "staging"
+    scene = Scene.new(staging, cams, [staging / "x.png"] * len(cams), name="lit",
+                      up=(0, 0, 1), metric_scale=1.0)
+    k = np.array(k_true)
+    for cam in cams:
+        o, d = cam.rays()
+        hits = full.intersect(o, d.reshape(-1, 3))
+        ok = np.isfinite(hits.t)
+        X = o + d.reshape(-1, 3) * np.where(ok, hits.t, 0)[:, None]
+        Nn = hits.normal
+        img = np.zeros((len(X), 3))
+        albedo = 0.5 + 0.1 * rng.standard_normal((len(X), 1))
+        idx = np.flatnonzero(ok)
+        c = np.maximum(0, Nn[idx] @ sun)
+        s = shading.sun_visible(X[idx], Nn[idx], sun, full, 1e-3) & (c > 0)
+        E, _ = shading.sky_light(X[idx], Nn[idx], full, None, 1e-3, 0.0, n_rays=64)
+        img[idx] = albedo[idx] * (k * (s * c)[:, None] + E[:, None]) * 0.1
+        img[~ok] = 0.8  # sky
+        scene.set_image(cam.id, img.reshape(H, W, 3).astype(np.float32), "linear_exr")
+        on_box = (hits.face >= len(clean.faces)).reshape(H, W)
+        scene.set_mask(cam.id, "remove", on_box)
+    scene.set_proxy(full)
+    scene.lighting.sun = Sun(direction=tuple(sun))
+    scene.save(tmp_path / "scene")
+    return Scene.load(tmp_path / "scene"), sun, k, box
+
+
+def test_sun_sky_ratio_recovers_k(tmp_path):
+    scene, sun, k, _ = _lit_scene(tmp_path)
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    masks = layer_masks(scene, "remove")
+    cleaned = submesh(scene.proxy, kept_faces(scene, masks, ctx))
+    est = shading.sun_sky_ratio(scene, masks, cleaned, sun, 1e-3, 0.0)
+    np.testing.assert_allclose(est, k, rtol=0.2)
+
+
+def test_view_gain_undoes_the_box_shadow_and_occlusion(tmp_path):
+    scene, sun, k, box = _lit_scene(tmp_path, k_true=(1.5, 1.0, 0.6))
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    masks = layer_masks(scene, "remove")
+    keep = kept_faces(scene, masks, ctx)
+    cleaned = submesh(scene.proxy, keep)
+    removed = submesh(scene.proxy, ~keep)
+    assert len(removed.faces) >= 10  # the box but its bottom (its corners touch seen ground)
+    light = shading.Lighting(sun=sun, k=k, cleaned=cleaned, removed=removed, offset=1e-3,
+                             reach=2.5, bounce=0.0)
+    view = scene.view("v1")
+    G, over = shading.view_gain(view, masks["v1"], light)
+    cam = view.camera
+    o, d = cam.rays()
+    X = o + d.reshape(-1, 3) * cleaned.intersect(o, d.reshape(-1, 3)).t[:, None]
+    X = X.reshape(H, W, 3)
+    ground = np.isfinite(X[..., 2]) & (np.abs(X[..., 2]) < 1e-3) & ~masks["v1"]
+    Xf = np.nan_to_num(X.reshape(-1, 3), posinf=0.0, neginf=0.0)
+    in_shadow = ground & ~shading.sun_visible(Xf, np.tile([0, 0, 1.0], (len(Xf), 1)), sun,
+                                              box, 1e-3).reshape(H, W)
+    far = ground & (np.hypot(X[..., 0] - 0.5, X[..., 1] - 0.5) > 4) & ~in_shadow
+    # away from the shadow's edge (the gain is blurred by 1.5 px against hard proxy edges)
+    in_shadow = cv2.erode(in_shadow.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert in_shadow.sum() > 30 and far.sum() > 100
+    # where the box shadowed the ground the truth is (k c + E') / E times brighter
+    truth_gain = []
+    for x in X[in_shadow]:
+        c = max(0.0, sun[2])
+        e_c, e_o = shading.sky_light(x[None], np.array([[0, 0, 1.0]]), cleaned, removed,
+                                     1e-3, 0.0, n_rays=256)
+        truth_gain.append((k[0] * c + e_c[0]) / e_o[0])
+    g = G[in_shadow][:, 0]
+    assert np.max(truth_gain) < shading.MAX_GAIN
+    assert np.median(np.abs(g / np.array(truth_gain) - 1)) < 0.15
+    np.testing.assert_allclose(G[far], 1.0, atol=0.02)
+    np.testing.assert_allclose(G[masks["v1"]], 1.0)
+    assert not over[masks["v1"]].any()
+
+
+def test_inpaint_shadows_remove(tmp_path):
+    scene, sun, k, box = _lit_scene(tmp_path)
+    path = tmp_path / "scene"
+    before = tree_hash(path)
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--dilate", "1", "--shadows", "remove",
+                "--out", out)
+    assert p.returncode == 0, p.stderr
+    assert tree_hash(path) == before
+    res = Scene.load(out)
+    changed = [v.id for v in res.views if v.mask("shadow_removed") is not None]
+    assert changed
+    for vid in changed:
+        m = res.view(vid).mask("shadow_removed")
+        a, b = scene.view(vid).image(), res.view(vid).image()
+        gain = b[m].mean(-1) / np.maximum(a[m].mean(-1), 1e-6)
+        # brightened where the box darkened: a little around it, much in its cast shadow
+        assert gain.min() > 1.0 and np.percentile(gain, 95) > 1.5, (gain.min(),
+                                                                  np.percentile(gain, 95))
+        untouched = ~m & ~res.view(vid).mask("inpainted")
+        np.testing.assert_allclose(b[untouched], a[untouched], atol=0.01)
+    assert res.metadata["inpaint"]["shadow_views"] == len(changed)
+
+
+def test_shadows_remove_needs_a_sun(tmp_path):
+    path = tmp_path / "room"
+    make_box_room(path, views=3, width=64, height=48)
+    before = tree_hash(path)
+    p = run_cli("chain", path, "inpaint", "--select-box", "1.5,-3.1,-0.1,2.7,-2.2,1.0",
+                "--shadows", "remove", "--out", tmp_path / "out")
+    assert p.returncode == 2
+    assert "sun" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "out").exists()
+    assert tree_hash(path) == before
+
+
+@pytest.mark.parametrize("n", [16, 64])
+def test_hemisphere_is_cosine_weighted(n):
+    d = shading._hemisphere(n)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert (d[:, 2] > 0).all()
+    # E[cos] under a cosine-weighted density is 2/3
+    assert abs(d[:, 2].mean() - 2 / 3) < 0.03
