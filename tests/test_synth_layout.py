@@ -78,3 +78,22 @@ def test_layout_is_deterministic_and_complete(variant):
     assert steps.max() < 3.0
     fwd = np.array([cam.forward for cam in a.cameras])
     assert np.einsum("ij,ij->i", fwd[1:], fwd[:-1]).min() > np.cos(np.radians(30))
+
+
+def test_cameras_keep_clear_of_the_geometry():
+    # seed 32's courtyard drew a tree trunk where its camera v005 stood (a black image)
+    from mvframe import Proxy
+
+    lay = layout.build(32, 8, (64, 48), "courtyard")
+    V = np.concatenate([p.vertices for p in lay.parts])
+    offs = np.cumsum([0] + [len(p.vertices) for p in lay.parts[:-1]])
+    F = np.concatenate([p.faces + o for p, o in zip(lay.parts, offs, strict=True)])
+    mesh = Proxy(V, F)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for cam in lay.cameras:
+        t = mesh.intersect(np.broadcast_to(cam.center, d.shape).copy(), d).t
+        assert t.min() > 0.3, cam.id
+    # a camera that was clear is left where it was drawn
+    assert layout._clear_cameras(lay.parts, lay.cameras) == lay.cameras

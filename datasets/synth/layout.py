@@ -404,6 +404,44 @@ def _camera(i: int, eye: np.ndarray, forward: np.ndarray, size: tuple[int, int],
     return Camera.look_at(f"v{i:03d}", eye, eye + f, up_rolled, size[0], size[1], fov)
 
 
+#: no geometry nearer a camera than this (metres)
+CAMERA_CLEARANCE_M = 0.4
+
+
+def _clear_cameras(parts: list[Part], cams: list[Camera], step: float = 0.25,
+                   tries: int = 16) -> list[Camera]:
+    """Cameras moved forward (horizontally, along their view) in ``step``s until no part
+    lies within :data:`CAMERA_CLEARANCE_M` of them: trees, cars and pergola posts are placed
+    at random and can stand where a camera does (seed 32's courtyard had a camera inside
+    a trunk, its image black). Cameras already clear are returned unchanged, so the
+    scenes of every other seed stay as they were."""
+    from mvframe import Proxy
+
+    V = np.concatenate([p.vertices for p in parts])
+    F = np.concatenate([p.faces + off for p, off in
+                        zip(parts, np.cumsum([0] + [len(p.vertices) for p in parts[:-1]]),
+                            strict=True)])
+    mesh = Proxy(V, F)
+    dirs = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
+                     if (x, y, z) != (0, 0, 0)], float)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    out = []
+    for cam in cams:
+        eye = cam.center
+        fwd = np.asarray(cam.R[2], float).copy()
+        fwd[2] = 0.0
+        fwd /= max(np.linalg.norm(fwd), 1e-9)
+        for _ in range(tries):
+            hits = mesh.intersect(np.broadcast_to(eye, dirs.shape).copy(), dirs).t
+            if np.all(hits > CAMERA_CLEARANCE_M):
+                break
+            eye = eye + step * fwd
+        if not np.allclose(eye, cam.center):
+            cam = cam.model_copy(update={"t": -np.asarray(cam.R) @ eye})
+        out.append(cam)
+    return out
+
+
 def build(seed: int, views: int, size: tuple[int, int], variant: str) -> Layout:
     """Draw the whole world from ``seed``: parts, materials (textures), cameras."""
     rng = np.random.default_rng(seed)
@@ -414,5 +452,6 @@ def build(seed: int, views: int, size: tuple[int, int], variant: str) -> Layout:
     fov = float(rng.uniform(50.0, 70.0))
     make = street if variant == "street" else courtyard
     cams, info = make(w, views, size, fov)
+    cams = _clear_cameras(w.parts, cams)
     info.update({"fov_x_degrees": fov, "texture_scale": tex_scale})
     return Layout(variant=variant, parts=w.parts, materials=w.materials, cameras=cams, info=info)
