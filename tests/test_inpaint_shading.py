@@ -105,7 +105,7 @@ def test_view_gain_undoes_the_box_shadow_and_occlusion(tmp_path):
     cleaned = submesh(scene.proxy, keep)
     removed = submesh(scene.proxy, ~keep)
     assert len(removed.faces) >= 10  # the box but its bottom (its corners touch seen ground)
-    light = shading.Lighting(sun=sun, k=k, cleaned=cleaned, removed=removed, offset=1e-3,
+    light = shading.Correction(sun=sun, k=k, cleaned=cleaned, removed=removed, offset=1e-3,
                              reach=2.5, bounce=0.0)
     view = scene.view("v1")
     G, over = shading.view_gain(view, masks["v1"], light)

@@ -206,7 +206,7 @@ class Inpaint(mvframe.Editor):
         k = shading.sun_sky_ratio(scene, masks, cleaned, d, offset, bounce, seed=params.seed)
         ctx.logger.info("inpaint: sun-to-sky ratio %s, surfaces-to-sky %.3f",
                         np.round(k, 2).tolist(), bounce)
-        light = shading.Lighting(sun=d, k=k, cleaned=cleaned,
+        light = shading.Correction(sun=d, k=k, cleaned=cleaned,
                                  removed=submesh(scene.proxy, ~keep), offset=offset,
                                  reach=units(shading.AO_REACH_M), bounce=bounce)
         done = _Shaded(set(), k)

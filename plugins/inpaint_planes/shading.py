@@ -1,28 +1,32 @@
 """What the removed objects did to the light around them, undone (beyond chapter 3).
 
 A parked car darkens the road around it: it hides part of the sky from the ground near
-it (ambient occlusion) and, in the sun, casts a shadow. Chapter 3 removes the car and
-keeps both. So every view still shows a dark halo, and every fill copies it: the road
-under the car is synthesised from the darkened road beside it. Our benches score against
-the object-free truth, which has neither, and so would a user.
+it, and in the sun it casts a shadow. Chapter 3 removes the car and keeps both, so every
+view still shows a dark halo and every fill copies it: the road under the car is
+synthesised from the darkened road beside it. The object-free truth our benches score
+against has neither, and a user expects neither.
 
-The model is Lambertian: a surface of albedo a, sunlit with visibility s in {0, 1} and
-cosine c = max(0, n . l), and seeing a sky fraction V (cosine-weighted), has radiance
+The model is Lambertian. A surface of albedo a, with sun visibility s in {0, 1}, cosine
+c = max(0, n . l) and light E from its hemisphere (in units of the sky's), has radiance
 
-    I = a (k s c + V)
+    I = a (k s c + E)
 
-where k is the ratio of the sun's irradiance to the whole sky's (per colour channel).
-Removing the object changes s and V but not a, so each source pixel outside the masks
-is multiplied by
+where k is the ratio of the sun's irradiance to the sky's, per colour channel. Over
+cosine-weighted rays, E counts 1 for a ray that reaches the sky, beta for one that meets
+the scene (the light its surfaces send back, :func:`bounce_ratio`), and 0 for one that
+meets a removed object first. Removing the object changes s and E but not a, so each
+source pixel outside the masks is multiplied by
 
-    G = (k s' c + V') / (k s c + V),
+    G = (k s' c + E') / (k s c + E)
 
-s, V with the proxy (the object in it), s', V' with the cleaned proxy of 3.4.3.3 (the
-object's faces removed). V, V' come from the same cosine-weighted rays, on a grid of
-every :data:`AO_STRIDE`-th pixel within :data:`AO_REACH_M` of the removed geometry,
-smoothed and interpolated; s, s' per pixel. G is clipped to [1, :data:`MAX_GAIN`]
-(removing an occluder only adds light). k is estimated once per scene from sunlit and
-shadowed ground seen away from the objects (:func:`sun_sky_ratio`).
+with s, E computed with the proxy (the object in it) and s', E' with the cleaned proxy of
+3.4.3.3 (the object's faces removed). E and E' come from the same rays, on a grid of
+every :data:`AO_STRIDE`-th pixel within :data:`AO_REACH_M` of the removed faces, smoothed
+and interpolated; s and s' are per pixel. G is clipped to [1, :data:`MAX_GAIN`], since
+removing an occluder only adds light. Where G would exceed :data:`FILL_GAIN`, the object
+took too much of the light for the correction to be trusted, and the pixel is filled with
+the selection instead. k is estimated once per scene from sunlit and shadowed ground
+outside the masks (:func:`sun_sky_ratio`).
 """
 
 from __future__ import annotations
@@ -117,7 +121,7 @@ def sun_visible(points: np.ndarray, normals: np.ndarray, sun: np.ndarray,
 
 
 @dataclass(frozen=True)
-class Lighting:
+class Correction:
     """What every view's correction shares: the sun direction (towards the sun, world),
     the sun-to-sky ratio per channel, the geometry with and without the objects."""
 
@@ -166,11 +170,11 @@ def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: m
                   sun: np.ndarray, offset: float, bounce: float, samples: int = 1500,
                   views: int = 6, seed: int = 0) -> np.ndarray:
     """k of the module's model, per channel, from the ground of up to ``views`` views
-    (evenly spread): pixels outside the masks whose cleaned-proxy normal is within 25
-    degrees of up, sunlit ones (c > 0.3) against shadowed ones. Both sets have the same
-    albedos on the whole, so k is where median(I / (k c + V)) over the sunlit equals
-    median(I / V) over the shadowed (bisection; monotone in k). :data:`DEFAULT_K` where
-    either set has under 100 pixels."""
+    (evenly spread): a sample of the pixels outside the masks whose cleaned-proxy normal is
+    within 25 degrees of up, sunlit ones (c > 0.3) against shadowed ones. Both sets have
+    the same albedos on the whole, so k is where median(I / (k c + E)) over the sunlit
+    equals median(I / E) over the shadowed (bisection; monotone in k). :data:`DEFAULT_K`
+    where either set has under 100 pixels."""
     rng = np.random.default_rng(seed)
     up = np.asarray(scene.up, float) / np.linalg.norm(scene.up)
     step = max(1, len(scene) // views)
@@ -220,11 +224,11 @@ def _smooth_fill(grid: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarra
     return np.where(w > 1e-3, v / np.maximum(w, 1e-6), np.nan)
 
 
-def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Lighting,
+def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Correction,
               seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
-    """The gain G (H, W, 3) of the module's model for one view and where it would exceed
-    :data:`MAX_GAIN` (H, W) bool: there the object hid most of the light (the road seen
-    under a car), too little is left to brighten, and the pixels are better filled.
+    """The gain G (H, W, 3) of the module's model for one view, and where it would exceed
+    :data:`FILL_GAIN` (H, W) bool: there the object took too much of the light (the road
+    seen under a car) for the correction to be trusted, and the pixels are better filled.
     None where G is 1 everywhere (no removed geometry near anything the view sees)."""
     cam = view.camera
     X, N, ok = _view_points(light.cleaned, cam)
@@ -253,7 +257,7 @@ def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Lighting,
     zf = np.flatnonzero(zone & facing)
     s_clean[zf] = sun_visible(P[zf], Nn[zf], light.sun, light.cleaned, light.offset)
     s_obj = s_clean & ~shadowed_by_obj
-    # sky visibility on a coarse grid of the zone, with and without the object
+    # the hemisphere's light on a coarse grid of the zone, with and without the object
     zone_img = np.zeros(h * w, bool)
     zone_img[idx[zone]] = True
     zone_img = zone_img.reshape(h, w)
@@ -276,7 +280,7 @@ def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Lighting,
                        interpolation=cv2.INTER_LINEAR)
     Vc_full = cv2.resize(np.nan_to_num(Vc_g, nan=1.0).astype(np.float32), (w, h),
                          interpolation=cv2.INTER_LINEAR)
-    # per pixel: G = (k s' c + V') / (k s c + V), V = V' * ratio
+    # per pixel: G = (k s' c + E') / (k s c + E), E = E' * ratio (Vc is E', Vo is E)
     zi = idx[zone]
     Vc = np.maximum(Vc_full.reshape(-1)[zi].astype(np.float64), 0.02)
     Vo = Vc * np.clip(ratio.reshape(-1)[zi], 0.0, 1.0)
@@ -308,7 +312,7 @@ class ShadeTask:
 
     view: mvframe.View
     mask: np.ndarray | None
-    light: Lighting
+    light: Correction
     seed: int
 
 
