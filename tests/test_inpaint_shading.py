@@ -29,7 +29,7 @@ def wall(x, y0, y1, z0, z1):
 def test_sky_light_half_blocked_by_a_wall():
     ground = quad(-50, -50, 50, 50)
     obj = wall(0.01, -500, 500, -1, 500)  # a half-space at the point's side
-    P = np.zeros((200, 3)) + [[-0.0, 0.0, 0.0]]
+    P = np.zeros((200, 3))
     P[:, 1] = np.linspace(-5, 5, 200)
     N = np.tile([0.0, 0.0, 1.0], (200, 1))
     e_clean, e_obj = shading.sky_light(P, N, ground, obj, offset=1e-3, bounce=0.3)

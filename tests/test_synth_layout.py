@@ -83,12 +83,10 @@ def test_layout_is_deterministic_and_complete(variant):
 def test_cameras_keep_clear_of_the_geometry():
     # seed 32's courtyard drew a tree trunk where its camera v005 stood (a black image)
     from mvframe import Proxy
+    from mvframe_datasets.synth.meshes import merge
 
     lay = layout.build(32, 8, (64, 48), "courtyard")
-    V = np.concatenate([p.vertices for p in lay.parts])
-    offs = np.cumsum([0] + [len(p.vertices) for p in lay.parts[:-1]])
-    F = np.concatenate([p.faces + o for p, o in zip(lay.parts, offs, strict=True)])
-    mesh = Proxy(V, F)
+    mesh = Proxy(*merge([(p.vertices, p.faces) for p in lay.parts]))
     rng = np.random.default_rng(0)
     d = rng.normal(size=(200, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)

@@ -15,7 +15,16 @@ import numpy as np
 from mvframe import Camera
 
 from . import textures as tx
-from .meshes import MeshBuilder, Part, box_mesh, cylinder_mesh, leaf_cloud, prism_mesh, rotation_z
+from .meshes import (
+    MeshBuilder,
+    Part,
+    box_mesh,
+    cylinder_mesh,
+    leaf_cloud,
+    merge,
+    prism_mesh,
+    rotation_z,
+)
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -417,11 +426,7 @@ def _clear_cameras(parts: list[Part], cams: list[Camera], step: float = 0.25,
     scenes of every other seed stay as they were."""
     from mvframe import Proxy
 
-    V = np.concatenate([p.vertices for p in parts])
-    F = np.concatenate([p.faces + off for p, off in
-                        zip(parts, np.cumsum([0] + [len(p.vertices) for p in parts[:-1]]),
-                            strict=True)])
-    mesh = Proxy(V, F)
+    mesh = Proxy(*merge([(p.vertices, p.faces) for p in parts]))
     dirs = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
                      if (x, y, z) != (0, 0, 0)], float)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)

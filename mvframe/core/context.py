@@ -212,11 +212,15 @@ class RunContext:
         (buffer generators looked up by name)."""
         if self.workdir is None:
             self.scratch("worker").rmdir()  # fix the scratch root now: workers share it
-        workers = max(1, int(getattr(self.executor, "workers", 1) or 1))
         return RunContext(executor=Executor(), progress=Progress(enabled=False),
                           cache_dir=self.cache_dir, seed=self.seed,
-                          threads=max(1, self.threads // workers), logger=self.logger,
+                          threads=max(1, self.threads // self.workers), logger=self.logger,
                           workdir=self.workdir)
+
+    @property
+    def workers(self) -> int:
+        """How many items the executor runs at once (1 for the serial one)."""
+        return max(1, int(getattr(self.executor, "workers", 1) or 1))
 
     def scratch(self, name: str = "step") -> Path:
         """A new empty folder for intermediate files of this run."""

@@ -4,7 +4,7 @@ inpainting in shared rectified planes (thesis chapter 3), cluster by cluster (3.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -124,6 +124,8 @@ class Inpaint(mvframe.Editor):
         keep = kept_faces(scene, masks, ctx)
         cleaned = submesh(scene.proxy, keep)
         shaded = self._shading(scene, out, params, masks, cleaned, keep, units, ctx)
+        for vid, dark in shaded.fill.items():  # too dark to brighten: filled with the rest
+            masks[vid] = dark if masks.get(vid) is None else masks[vid] | dark
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
@@ -155,7 +157,7 @@ class Inpaint(mvframe.Editor):
                        for vid, vd in views.items()}
             todo = [vid for vid in vids if views[vid].target.any()]
             # a few views at a time, so that only their results are held before writing
-            step = 2 * max(1, int(getattr(ctx.executor, "workers", 1) or 1))
+            step = _batch(ctx)
             tracker = ctx.progress.track("inpaint write-back", len(todo))
             for i in range(0, len(todo), step):
                 batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
@@ -196,14 +198,18 @@ class Inpaint(mvframe.Editor):
                  ctx) -> _Shaded:
         """Undo the removed objects' cast shadows and sky occlusion in every view
         (shading.py): the corrected images go to ``out`` (the later stages read them
-        there), with a ``shadow_removed`` mask layer of what changed."""
+        there), with a ``shadow_removed`` mask layer of what changed; the masks are not
+        touched (the pixels to add to them are returned)."""
         sun = scene.lighting.sun
         if params.shadows == "keep" or sun is None or keep.all():
             return _Shaded(set(), None)
         d = np.asarray(sun.direction, float)
         offset = units(shading.OFFSET_M)
-        bounce = shading.bounce_ratio(scene, cleaned)
-        k = shading.sun_sky_ratio(scene, masks, cleaned, d, offset, bounce, seed=params.seed)
+        samples = shading.sample_views(scene, cleaned)
+        bounce = shading.bounce_ratio(scene, samples)
+        k = shading.sun_sky_ratio(scene, masks, cleaned, d, offset, bounce, samples,
+                                  seed=params.seed)
+        del samples
         ctx.logger.info("inpaint: sun-to-sky ratio %s, surfaces-to-sky %.3f",
                         np.round(k, 2).tolist(), bounce)
         light = shading.Correction(sun=d, k=k, cleaned=cleaned,
@@ -211,7 +217,7 @@ class Inpaint(mvframe.Editor):
                                  reach=units(shading.AO_REACH_M), bounce=bounce)
         done = _Shaded(set(), k)
         vids = [v.id for v in scene.views]
-        step = 2 * max(1, int(getattr(ctx.executor, "workers", 1) or 1))
+        step = _batch(ctx)
         tracker = ctx.progress.track("inpaint shadows", len(vids))
         for i in range(0, len(vids), step):
             batch = vids[i:i + step]
@@ -223,8 +229,8 @@ class Inpaint(mvframe.Editor):
                     out.set_image(vid, r[0])
                     out.set_mask(vid, "shadow_removed", r[1])
                     done.vids.add(vid)
-                    if r[2].any():  # too dark to brighten: filled with the selection
-                        masks[vid] = r[2] if masks.get(vid) is None else masks[vid] | r[2]
+                    if r[2].any():
+                        done.fill[vid] = r[2]
         return done
 
     def _settings(self, units: mvframe.units.Units, params: InpaintParams) -> Settings:
@@ -232,6 +238,12 @@ class Inpaint(mvframe.Editor):
                         patch_size=params.patch_size, seed=params.seed,
                         texture=params.texture,
                         metres_per_unit=units.metres_per_unit, alpha=units(ALPHA_M))
+
+
+def _batch(ctx: mvframe.RunContext) -> int:
+    """Views mapped at a time where each returns an image: two per executor worker, so
+    the workers stay busy and only that many results are held before they are written."""
+    return 2 * ctx.workers
 
 
 def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
@@ -251,10 +263,12 @@ def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
 
 @dataclass(frozen=True)
 class _Shaded:
-    """The views whose images the shading stage corrected, and its sun-to-sky ratio."""
+    """The views whose images the shading stage corrected, its sun-to-sky ratio, and per
+    view the pixels too dark to correct, to be filled with the selection."""
 
     vids: set[str]
     k: np.ndarray | None
+    fill: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -144,22 +144,41 @@ def _view_points(cleaned: mvframe.Proxy, cam: mvframe.Camera):
     return X, normals.astype(np.float64), ok
 
 
-def bounce_ratio(scene: mvframe.Scene, cleaned: mvframe.Proxy, views: int = 6) -> float:
+@dataclass(frozen=True)
+class ViewSample:
+    """A view seen through the cleaned proxy: its points X (H, W, 3), normals N (H, W, 3),
+    where it has surface (H, W) and its image (linear RGB), for the scene-wide ratios."""
+
+    view: mvframe.View
+    X: np.ndarray
+    N: np.ndarray
+    ok: np.ndarray
+    image: np.ndarray
+
+
+def sample_views(scene: mvframe.Scene, cleaned: mvframe.Proxy, views: int = 6) -> list[ViewSample]:
+    """Up to ``views`` views, evenly spread, each rendered once through the cleaned proxy
+    (both :func:`bounce_ratio` and :func:`sun_sky_ratio` read them)."""
+    step = max(1, len(scene) // views)
+    out = []
+    for v in scene.views[::step][:views]:
+        X, N, ok = _view_points(cleaned, v.camera)
+        out.append(ViewSample(v, X.astype(np.float32), N.astype(np.float32), ok, v.image()))
+    return out
+
+
+def bounce_ratio(scene: mvframe.Scene, samples: list[ViewSample]) -> float:
     """The light the scene's surfaces send back relative to the sky's, from the images:
     the median luminance of the pixels where the cleaned proxy has surface over the median
     luminance of the sky (pixels without surface whose ray points above the horizon), in
-    [0, 1]; :data:`DEFAULT_BOUNCE` where a view shows too little of either."""
+    [0, 1]; :data:`DEFAULT_BOUNCE` where the views show too little of either."""
     up = np.asarray(scene.up, float) / np.linalg.norm(scene.up)
-    step = max(1, len(scene) // views)
     geo, sky = [], []
-    for view in scene.views[::step][:views]:
-        cam = view.camera
-        depth = cleaned.render_depth(cam)
-        _, d = cam.rays()
-        lum = view.image() @ np.array([0.2126, 0.7152, 0.0722])
-        has = np.isfinite(depth)
-        above = (d.reshape(depth.shape + (3,)) @ up) > 0.05
-        geo.append(lum[has]), sky.append(lum[~has & above])
+    for smp in samples:
+        _, d = smp.view.camera.rays()
+        lum = smp.image @ np.array([0.2126, 0.7152, 0.0722])
+        above = (d.reshape(smp.ok.shape + (3,)) @ up) > 0.05
+        geo.append(lum[smp.ok]), sky.append(lum[~smp.ok & above])
     g, k = np.concatenate(geo), np.concatenate(sky)
     if len(g) < 1000 or len(k) < 1000:
         return DEFAULT_BOUNCE
@@ -167,30 +186,32 @@ def bounce_ratio(scene: mvframe.Scene, cleaned: mvframe.Proxy, views: int = 6) -
 
 
 def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: mvframe.Proxy,
-                  sun: np.ndarray, offset: float, bounce: float, samples: int = 1500,
-                  views: int = 6, seed: int = 0) -> np.ndarray:
-    """k of the module's model, per channel, from the ground of up to ``views`` views
-    (evenly spread): a sample of the pixels outside the masks whose cleaned-proxy normal is
-    within 25 degrees of up, sunlit ones (c > 0.3) against shadowed ones. Both sets have
-    the same albedos on the whole, so k is where median(I / (k c + E)) over the sunlit
-    equals median(I / E) over the shadowed (bisection; monotone in k). :data:`DEFAULT_K`
-    where either set has under 100 pixels."""
+                  sun: np.ndarray, offset: float, bounce: float,
+                  samples: list[ViewSample] | None = None, per_view: int = 1500,
+                  seed: int = 0) -> np.ndarray:
+    """k of the module's model, per channel, from the ground of the sampled views
+    (:func:`sample_views`, made here if not given): a sample of ``per_view`` pixels outside
+    the masks whose cleaned-proxy normal is within 25 degrees of up, sunlit ones
+    (c > 0.3) against shadowed ones. Both sets have the same albedos on the whole, so k is
+    where median(I / (k c + E)) over the sunlit equals median(I / E) over the shadowed
+    (bisection; monotone in k). :data:`DEFAULT_K` where either set has under 100 pixels."""
     rng = np.random.default_rng(seed)
     up = np.asarray(scene.up, float) / np.linalg.norm(scene.up)
-    step = max(1, len(scene) // views)
+    if samples is None:
+        samples = sample_views(scene, cleaned)
     I_all, c_all, V_all, s_all = [], [], [], []
-    for view in scene.views[::step][:views]:
-        X, N, ok = _view_points(cleaned, view.camera)
-        m = masks.get(view.id)
+    for smp in samples:
+        X, N, ok = smp.X, smp.N, smp.ok
+        m = masks.get(smp.view.id)
         sel = ok & (N @ up > np.cos(np.radians(25)))
         if m is not None:
             sel &= ~m
         idx = np.flatnonzero(sel.reshape(-1))
         if not len(idx):
             continue
-        idx = rng.choice(idx, min(samples, len(idx)), replace=False)
+        idx = rng.choice(idx, min(per_view, len(idx)), replace=False)
         P, Nn = X.reshape(-1, 3)[idx], N.reshape(-1, 3)[idx]
-        img = view.image().reshape(-1, 3)[idx]
+        img = smp.image.reshape(-1, 3)[idx]
         c = np.maximum(0.0, Nn @ sun)
         s = sun_visible(P, Nn, sun, cleaned, offset) & (c > 0)
         V, _ = sky_light(P, Nn, cleaned, None, offset, bounce, n_rays=48, seed=seed)
