@@ -183,3 +183,31 @@ def test_save_load_with_attributes(tmp_path):
 def test_bad_meshes():
     with pytest.raises(ValueError, match="out of range"):
         Proxy(np.zeros((3, 3)), [[0, 1, 3]])
+
+
+def test_canonical_order_depends_on_the_surface_alone():
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    conf = np.linspace(0, 1, len(m.vertices)).astype(np.float32)
+    p = Proxy(m.vertices, m.faces, confidence=conf)
+    rng = np.random.default_rng(3)
+    perm = rng.permutation(len(m.vertices))  # new index of each old vertex
+    inverse = np.argsort(perm)
+    faces = perm[m.faces][rng.permutation(len(m.faces))]
+    faces = np.roll(faces, 1, axis=1)  # each face starts at another corner, same orientation
+    q = Proxy(m.vertices[inverse], faces, confidence=conf[inverse])
+    assert not np.array_equal(q.vertices, p.vertices)
+    a, b = p.canonical(), q.canonical()
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    np.testing.assert_array_equal(a.confidence, b.confidence)
+    assert np.all(np.diff(a.vertices[:, 0]) >= 0)
+    # the same surface, the same orientation: every face's normal is among the original's
+    before = {tuple(r) for r in np.round(p.face_normals, 9)}
+    assert {tuple(r) for r in np.round(a.face_normals, 9)} == before
+    # and the same rays hit it at the same distances
+    o = np.zeros((50, 3))
+    d = rng.normal(size=(50, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    np.testing.assert_allclose(a.intersect(o, d).t, p.intersect(o, d).t, rtol=1e-6)

@@ -82,6 +82,9 @@ def test_proxy_has_confidence_and_ground_truth_travels(room):
     md = rec.metadata["reconstruct"]
     assert md["poses"] == "keep" and md["views"] == 10
     assert set(md["per_view"]) == set(rec.view_ids)
+    # written in canonical order (the TSDF extraction's own order changes run to run)
+    c = p.canonical()
+    assert np.array_equal(c.vertices, p.vertices) and np.array_equal(c.faces, p.faces)
 
 
 def test_umeyama_and_ransac_recover_a_similarity():

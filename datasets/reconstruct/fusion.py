@@ -156,5 +156,8 @@ def vertex_confidence(vertices: np.ndarray, maps: Iterable[tuple[Camera, Path]],
 
 def make_proxy(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
                confidence: np.ndarray) -> Proxy:
-    """The scene's :class:`~mvframe.Proxy` with per-vertex colour and confidence."""
-    return Proxy(vertices, faces, vertex_colors=np.clip(colors, 0, 1), confidence=confidence)
+    """The scene's :class:`~mvframe.Proxy` with per-vertex colour and confidence, in
+    :meth:`~mvframe.Proxy.canonical` order (the TSDF extraction's order changes run to run:
+    with it, the same reconstruction gave the inpainting's planes different samples)."""
+    return Proxy(vertices, faces, vertex_colors=np.clip(colors, 0, 1),
+                 confidence=confidence).canonical()

@@ -146,6 +146,29 @@ class Proxy:
                      if getattr(self, k) is not None}
             np.savez_compressed(attributes_path, **extra)
 
+    def canonical(self) -> Proxy:
+        """The same surface in an order that depends on it alone: vertices sorted by x,
+        then y, then z; each face rotated to start at its lowest vertex (orientation kept);
+        faces sorted. A mesh built in a thread-dependent order (open3d's TSDF extraction
+        lists the same vertices and faces differently run to run) then comes out identical,
+        and so does whatever samples it by index (the planes' RANSAC). Vertices at the same
+        coordinates keep their relative order."""
+        order = np.lexsort(self.vertices.T[::-1])
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order))
+        f = rank[self.faces]
+        if len(f):
+            first = f.argmin(axis=1)
+            f = np.take_along_axis(f, (first[:, None] + np.arange(3)) % 3, axis=1)
+            f = f[np.lexsort(f.T[::-1])]
+
+        def pick(a):
+            return None if a is None else a[order]
+
+        return Proxy(self.vertices[order], f, vertex_colors=pick(self.vertex_colors),
+                     albedo=pick(self.albedo), confidence=pick(self.confidence),
+                     threads=self.threads)
+
     @property
     def has_attributes(self) -> bool:
         return self.albedo is not None or self.confidence is not None
