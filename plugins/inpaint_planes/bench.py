@@ -17,7 +17,7 @@ import mvframe
 
 from . import patchmatch
 from .editor import Inpaint, InpaintParams
-from .proxyfill import clean_proxy
+from .proxyfill import Cleaning, clean_proxy
 from .reproject import Source, cleaned_depth, reproject_fill
 from .selection import dilate, layer_masks
 
@@ -33,6 +33,9 @@ class InpaintBenchParams(mvframe.Params):
                          description="methods to run, comma-separated")
     shadows: Literal["keep", "remove"] = Field(
         "keep", description="the editor's --shadows for `planes` (the baselines keep them)")
+    cleaning: Cleaning = Field(
+        "vote", description="the editor's --cleaning, for `planes` and for the cleaned "
+        "proxy `reprojection_only` fills through")
 
 
 def _true_background(gt: Path) -> mvframe.Proxy:
@@ -185,7 +188,7 @@ class InpaintBenchmark(mvframe.Benchmark):
             depth_err = None
             if method == "planes":
                 ip = InpaintParams(layer=params.layer, dilate=params.dilate, seed=ctx.seed,
-                                   shadows=params.shadows)
+                                   shadows=params.shadows, cleaning=params.cleaning)
 
                 def run_planes(ip=ip):
                     return Inpaint().apply(scene, ip, ctx)
@@ -202,7 +205,7 @@ class InpaintBenchmark(mvframe.Benchmark):
                              for k in ids})
             elif method == "reprojection_only":
                 def run_reproj():
-                    cleaned = clean_proxy(scene, masks, ctx)
+                    cleaned = clean_proxy(scene, masks, ctx, rule=params.cleaning)
                     return _reprojection_only(scene, masks, cleaned, ctx), cleaned
 
                 (images, cleaned), secs, peak = mvframe.measure(run_reproj)

@@ -17,7 +17,7 @@ from . import clusters, poisson, resampling, selection, shading
 from .assignment import Line3D, assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
-from .proxyfill import fill_holes, kept_faces, submesh
+from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
 from .reproject import Source, cleaned_depth, reproject_fill
@@ -56,6 +56,12 @@ class InpaintParams(mvframe.Params):
         "every view through the proxy (needs the sun direction in the scene's lighting, "
         "and proxy surface around the objects: it helps with accurate geometry and hurts "
         "on a sparse reconstruction, docs/inpaint.md)")
+    cleaning: Cleaning = Field(
+        "vote", description="how the proxy is cleaned of the removed objects (3.4.3.3): "
+        "'visible' removes a vertex seen in a target and never outside one, as the thesis; "
+        "'vote' removes it when it is seen in targets more often than outside them, which "
+        "also drops an object's vertices that an MVS proxy fattens past its masks or leaves "
+        "unhidden where it lacks an occluder (docs/inpaint.md)")
     seed: int = Field(0, description="random seed")
 
     @model_validator(mode="after")
@@ -121,7 +127,7 @@ class Inpaint(mvframe.Editor):
         settings = self._settings(units, params)
         near = settings.alpha
         lines, same = lines_and_bends(planes, near=near)
-        keep = kept_faces(scene, masks, ctx)
+        keep = kept_faces(scene, masks, ctx, rule=params.cleaning)
         cleaned = submesh(scene.proxy, keep)
         shaded = self._shading(scene, out, params, masks, cleaned, keep, units, ctx)
         for vid, dark in shaded.fill.items():  # too dark to brighten: filled with the rest

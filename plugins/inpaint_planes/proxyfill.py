@@ -1,8 +1,10 @@
 """The inpainted proxy (thesis 3.4.3.3): remove the removed objects' vertices from the
-mesh, then fill the holes with the planes of the rectified images (a vertex every 10
-rectified pixels)."""
+mesh (by 3.4.3.3's rule or by a vote, :func:`kept_faces`), then fill the holes with the
+planes of the rectified images (a vertex every 10 rectified pixels)."""
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 
@@ -13,11 +15,14 @@ from .planes import Plane
 #: most vertices on a side of a hole-filling plane patch
 MAX_PATCH_SIDE = 512
 
+#: how the cleaning decides that a proxy vertex belongs to the removed objects
+Cleaning = Literal["vote", "visible"]
+
 
 def clean_proxy(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.RunContext,
-                rel_tol: float = 0.02) -> mvframe.Proxy:
+                rel_tol: float = 0.02, rule: Cleaning = "vote") -> mvframe.Proxy:
     """The proxy without the selected objects (see :func:`kept_faces`)."""
-    return submesh(scene.proxy, kept_faces(scene, masks, ctx, rel_tol))
+    return submesh(scene.proxy, kept_faces(scene, masks, ctx, rel_tol, rule))
 
 
 def submesh(proxy: mvframe.Proxy, keep: np.ndarray) -> mvframe.Proxy:
@@ -32,17 +37,22 @@ def submesh(proxy: mvframe.Proxy, keep: np.ndarray) -> mvframe.Proxy:
 
 
 def kept_faces(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.RunContext,
-               rel_tol: float = 0.02) -> np.ndarray:
+               rel_tol: float = 0.02, rule: Cleaning = "vote") -> np.ndarray:
     """Which faces of the proxy the cleaning keeps (bool, per face).
 
-    A vertex that projects (unoccluded) into a target of some view is potentially invalid;
-    one that projects into a source pixel of some view is visible; vertices potentially
-    invalid and never visible are removed with their triangles.
+    A vertex counts, over the views, how often it is the visible surface (unoccluded on
+    the proxy) inside a target and how often outside one. ``"visible"`` is 3.4.3.3's rule:
+    a vertex seen in some target and never outside one is removed with its triangles.
+    ``"vote"`` (the default) removes it when it is seen inside targets more often than
+    outside: on an MVS proxy an object's own vertices are "seen outside" its masks where
+    its surface is fattened past the silhouette or where the proxy lacks what hides it
+    (court32_rec's person behind a tree trunk the proxy lacks: kept by the thesis's
+    rule, it lent the trunk's colours to the person's outline in every view).
     """
     proxy = scene.proxy
     V = proxy.vertices
-    maybe_invalid = np.zeros(len(V), bool)
-    visible = np.zeros(len(V), bool)
+    inside_n = np.zeros(len(V), np.int32)
+    outside_n = np.zeros(len(V), np.int32)
     for view in scene.views:
         cam = view.camera
         uv, z = cam.project(V)
@@ -57,9 +67,14 @@ def kept_faces(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.
         idx, col, row = idx[seen], col[seen], row[seen]
         m = masks.get(view.id)
         tgt = m[row, col] if m is not None else np.zeros(len(idx), bool)
-        maybe_invalid[idx[tgt]] = True
-        visible[idx[~tgt]] = True
-    invalid = maybe_invalid & ~visible
+        inside_n[idx[tgt]] += 1
+        outside_n[idx[~tgt]] += 1
+    if rule == "visible":
+        invalid = (inside_n > 0) & (outside_n == 0)
+    elif rule == "vote":
+        invalid = (inside_n > 0) & (outside_n < inside_n)
+    else:
+        raise ValueError(f"cleaning rule {rule!r}: expected 'vote' or 'visible'")
     return ~invalid[proxy.faces].any(axis=1)
 
 
