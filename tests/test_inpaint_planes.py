@@ -108,3 +108,29 @@ def test_ground_extent_reaches_the_cameras():
     assert nearest[0] == pytest.approx(car[:, 1].min(), abs=0.05)
     # with them it takes the margin on the cameras' side: half the target's size, and more
     assert nearest[1] < car[:, 1].min() - 0.9
+
+
+def test_ground_added_where_the_proxy_has_none(room, tmp_path):
+    """MVS leaves textureless ground unreconstructed (street31_rec: RANSAC found only
+    facades): the ground plane is then added at the level of the proxy's lowest surface,
+    normal up, so that what stands on it is filled with ground."""
+    from mvframe import Proxy
+
+    s = Scene.load(room)
+    p = s.proxy
+    tri = p.vertices[p.faces]
+    floor = (p.face_normals @ [0, 0, 1] > 0.99) & (np.abs(tri[:, :, 2]).max(axis=1) < 1e-6)
+    assert floor.any()
+    work = s.derive(tmp_path / "staging")
+    work.set_proxy(Proxy(p.vertices, p.faces[~floor]))
+    work.save(tmp_path / "nofloor")
+    planes = pl.estimate_planes(Scene.load(tmp_path / "nofloor"), samples=30000,
+                                max_planes=8, seed=1)
+    ground = [q for q in planes if q.is_ground]
+    assert len(ground) == 1
+    g = ground[0]
+    assert g.normal @ [0, 0, 1] > 0.999 and abs(g.d) < 0.1  # the walls' foot, z = 0
+    assert g.within_support(np.array([[0.0, 0.0, 0.0]]))[0]
+    # with the floor there, it is RANSAC's (the same test as above, and no second one)
+    full = pl.estimate_planes(s, samples=30000, max_planes=8, seed=1)
+    assert sum(q.normal @ [0, 0, 1] > 0.5 for q in full) == 1

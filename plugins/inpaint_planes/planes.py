@@ -294,8 +294,37 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
     raw = orient_normals(raw, centre)
     merged = cluster_planes(raw, pts, alpha)[:max_planes]
     planes = [Plane(normal=n, d=d, points=pts[idx]) for n, d, idx in merged]
+    up = scene.up / np.linalg.norm(scene.up)
+    if planes and not any(p.normal @ up > GROUND_MIN_COS for p in planes):
+        # planar structure but no ground in it (where nothing is planar, the editor says so)
+        planes.append(unseen_ground(pts, up, threshold, scene))
     orient_bases(planes, scene.up)
     return planes
+
+
+#: a plane is the ground candidate when its normal is within 60 degrees of up (as
+#: :func:`orient_bases` marks it)
+GROUND_MIN_COS = 0.5
+#: the share of the proxy's surface samples taken to lie below the unseen ground's level
+GROUND_PERCENTILE = 0.5
+
+
+def unseen_ground(points: np.ndarray, up: np.ndarray, threshold: float,
+                  scene: mvframe.Scene) -> Plane:
+    """The ground plane where RANSAC found none: normal the median camera up, at the
+    level of the proxy's lowest surface (the :data:`GROUND_PERCENTILE` th percentile of the
+    samples' heights, robust to a few points of noise below it), where the facades meet
+    it. MVS leaves a road without texture unreconstructed (street31_rec: no sample within
+    2 cm of any horizontal plane), and without a ground plane the cars' footprints went
+    to the facades' planes and were filled with facade. Its support is the samples within
+    the RANSAC threshold of it, else the cameras' feet."""
+    h = points @ up
+    level = float(np.percentile(h, GROUND_PERCENTILE))
+    near = points[np.abs(h - level) < threshold]
+    if len(near) < 3:
+        c = np.array([cam.center for cam in scene.cameras])
+        near = c - ((c @ up) - level)[:, None] * up
+    return Plane(normal=up.astype(np.float64), d=level, points=near)
 
 
 def image_basis(plane: Plane, camera: mvframe.Camera, uv: np.ndarray) -> tuple[np.ndarray,
