@@ -314,9 +314,9 @@ def unseen_ground(points: np.ndarray, up: np.ndarray, threshold: float,
     """The ground plane where RANSAC found none: normal the median camera up, at the
     level of the proxy's lowest surface (the :data:`GROUND_PERCENTILE` th percentile of the
     samples' heights, robust to a few points of noise below it), where the facades meet
-    it. MVS leaves a road without texture unreconstructed (street31_rec: no sample within
-    2 cm of any horizontal plane), and without a ground plane the cars' footprints went
-    to the facades' planes and were filled with facade. Its support is the samples within
+    it. MVS leaves a road without texture unreconstructed (street31_rec: RANSAC's planes
+    were four facades), and without a ground plane the cars' footprints went to the
+    facades' planes and were filled with facade. Its support is the samples within
     the RANSAC threshold of it, else the cameras' feet."""
     h = points @ up
     level = float(np.percentile(h, GROUND_PERCENTILE))

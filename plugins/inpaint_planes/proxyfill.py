@@ -46,8 +46,8 @@ def kept_faces(scene: mvframe.Scene, masks: dict[str, np.ndarray], ctx: mvframe.
     ``"vote"`` (the default) removes it when it is seen inside targets more often than
     outside: on an MVS proxy an object's own vertices are "seen outside" its masks where
     its surface is fattened past the silhouette or where the proxy lacks what hides it
-    (court32_rec's person behind a tree trunk the proxy lacks: kept by the thesis's
-    rule, it lent the trunk's colours to the person's outline in every view).
+    (court32_rec's person, by a tree trunk the proxy lacks: kept by the thesis's rule,
+    it lent the trunk's colours to the person's outline in every view).
     """
     proxy = scene.proxy
     V = proxy.vertices
