@@ -312,18 +312,26 @@ GROUND_PERCENTILE = 0.5
 def unseen_ground(points: np.ndarray, up: np.ndarray, threshold: float,
                   scene: mvframe.Scene) -> Plane:
     """The ground plane where RANSAC found none: normal the median camera up, at the
-    level of the proxy's lowest surface (the :data:`GROUND_PERCENTILE` th percentile of the
-    samples' heights, robust to a few points of noise below it), where the facades meet
-    it. MVS leaves a road without texture unreconstructed (street31_rec: RANSAC's planes
-    were four facades), and without a ground plane the cars' footprints went to the
-    facades' planes and were filled with facade. Its support is the samples within
-    the RANSAC threshold of it, else the cameras' feet."""
+    proxy's lowest surface (the :data:`GROUND_PERCENTILE` th percentile of the samples'
+    heights), where the facades meet the ground. MVS leaves a road without texture
+    unreconstructed (street31_rec: RANSAC's planes were four facades), and without a
+    ground plane the cars' footprints went to the facades' planes and were filled with
+    facade. The lowest surface is not trusted where it lies further below the surface
+    the cameras see at the bottom of their views than the cameras stand above that
+    surface (:func:`mvframe.units.camera_height`): lund's put the ground 38 m below its
+    cameras (far geometry and noise), and the ground is then that surface. Its support is
+    the samples within the RANSAC threshold of it, else the cameras' feet."""
     h = points @ up
+    cams = np.array([cam.center for cam in scene.cameras])
     level = float(np.percentile(h, GROUND_PERCENTILE))
+    above = mvframe.units.camera_height(scene)
+    if above is not None:
+        seen = float(np.median(cams @ up)) - above
+        if seen - level > above:
+            level = seen
     near = points[np.abs(h - level) < threshold]
     if len(near) < 3:
-        c = np.array([cam.center for cam in scene.cameras])
-        near = c - ((c @ up) - level)[:, None] * up
+        near = cams - ((cams @ up) - level)[:, None] * up
     return Plane(normal=up.astype(np.float64), d=level, points=near)
 
 
