@@ -5,12 +5,12 @@ lacks the occluder that hides an object, or fattens it past its silhouette)."""
 import numpy as np
 import pytest
 import trimesh
+from inpaint_fixture import BOX
 
 from mvframe import Camera, Proxy, RunContext, Scene
 from mvframe.core.example import box_mesh, room_proxy
 from mvframe_inpaint_planes.proxyfill import kept_faces
 
-BOX = ((1.6, -2.999, 0.0), (2.6, -2.3, 0.9))
 W, H = 160, 120
 
 

@@ -218,6 +218,10 @@ def cluster_planes(planes, points: np.ndarray, alpha: float,
     return out
 
 
+#: a plane is the ground candidate when its normal is within 60 degrees of up
+GROUND_MIN_COS = 0.5
+
+
 def orient_bases(planes: list[Plane], up: np.ndarray,
                  vertical_tolerance_degrees: float = 20.0) -> np.ndarray:
     """Mark the ground, compute the main direction and set each plane's basis (eq. 3.2).
@@ -231,9 +235,9 @@ def orient_bases(planes: list[Plane], up: np.ndarray,
     if not planes:
         return np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
     g = int(np.argmax([p.normal @ up for p in planes]))
-    ground_n = planes[g].normal if planes[g].normal @ up > 0.5 else up
+    ground_n = planes[g].normal if planes[g].normal @ up > GROUND_MIN_COS else up
     for i, p in enumerate(planes):
-        p.is_ground = i == g and p.normal @ up > 0.5
+        p.is_ground = i == g and p.normal @ up > GROUND_MIN_COS
     sin_tol = np.sin(np.radians(vertical_tolerance_degrees))
     walls = [p for p in planes if abs(p.normal @ up) < sin_tol]
     if walls:
@@ -302,9 +306,6 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
     return planes
 
 
-#: a plane is the ground candidate when its normal is within 60 degrees of up (as
-#: :func:`orient_bases` marks it)
-GROUND_MIN_COS = 0.5
 #: the share of the proxy's surface samples taken to lie below the unseen ground's level
 GROUND_PERCENTILE = 0.5
 
