@@ -6,6 +6,7 @@ from inpaint_fixture import BOX, make_box_room
 
 from conftest import run_cli, tree_hash
 from mvframe import RunContext, Scene, imageio, metrics
+from mvframe_inpaint_planes import selection
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +63,17 @@ def test_inpaint_removes_the_box(box_room, tmp_path):
         syn = res.view(v.id).mask("inpainted_synthesised")
         rep = res.view(v.id).mask("inpainted_reprojected")
         assert not (syn & rep).any() and np.array_equal(syn | rep, filled)
+        # the overlay (Fig. 3.12, row 3): reprojected magenta, synthesised blue
+        shown = imageio.tonemap(imageio.read_image(res.files["inpaint_overlays"]
+                                                   / f"{v.id}.jpg"))
+        plain = imageio.tonemap(res.view(v.id).image())
+        lift = shown - plain
+        if rep.sum() > 20:
+            assert lift[rep][:, [0, 2]].mean() > 0.1 and lift[rep][:, 1].mean() < -0.1
+        if syn.sum() > 20:
+            assert lift[syn][:, 2].mean() > 0.1 and lift[syn][:, :2].mean() < -0.1
+        away = ~selection.dilate(filled, 8)  # (JPEG rings near the tint's edges)
+        assert np.abs(shown[away] - plain[away]).mean() < 0.02
         # pixels whose wall point another view sees are that view's colour (3.4.4): the
         # truth up to resampling
         if (rep & m).sum() > 20:

@@ -215,7 +215,8 @@ def write_image(path: str | Path, image: np.ndarray, encoding: Encoding | None =
     if data.dtype == np.uint8 and path.suffix.lower() in (".jpg", ".jpeg"):
         from PIL import Image
 
-        Image.fromarray(data).save(path, quality=95)
+        # no chroma subsampling: coloured marks a few pixels wide keep their colour
+        Image.fromarray(data).save(path, quality=95, subsampling=0)
         return
     import cv2
 

@@ -81,7 +81,8 @@ class Inpaint(mvframe.Editor):
     """Remove objects from every view consistently by inpainting in rectified planes
     (thesis chapter 3). Writes the inpainted images, the inpainted proxy and the mask
     layers ``inpainted``, ``inpainted_reprojected`` and ``inpainted_synthesised`` (and
-    ``shadow_removed`` with ``--shadows remove``)."""
+    ``shadow_removed`` with ``--shadows remove``), and the :data:`OVERLAYS` folder: each
+    edited view with those layers shown as in Fig. 3.12 (:func:`overlay`)."""
 
     name = "inpaint"
     summary = "multi-view object removal in rectified planes (thesis ch. 3)"
@@ -135,6 +136,7 @@ class Inpaint(mvframe.Editor):
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
+        overlays: Path | None = None
         stats = {"metres_per_unit": units.metres_per_unit, "units_from": units.source,
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
@@ -165,6 +167,8 @@ class Inpaint(mvframe.Editor):
             # a few views at a time, so that only their results are held before writing
             step = _batch(ctx)
             tracker = ctx.progress.track("inpaint write-back", len(todo))
+            if overlays is None:
+                overlays = ctx.scratch("inpaint-overlays")
             for i in range(0, len(todo), step):
                 batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
                          for vid in todo[i:i + step]]
@@ -178,11 +182,15 @@ class Inpaint(mvframe.Editor):
                     out.set_mask(vid, "inpainted", res.filled)
                     out.set_mask(vid, "inpainted_synthesised", res.synthesised)
                     out.set_mask(vid, "inpainted_reprojected", res.filled & ~res.synthesised)
+                    mvframe.imageio.write_image(overlays / f"{vid}.jpg", overlay(
+                        res.image, res.filled & ~res.synthesised, res.synthesised), "srgb8")
                     for k, n in res.counts.items():
                         stats[k] = stats.get(k, 0) + n
             done += results
         proxy = fill_holes(cleaned, planes, done)
         out.set_proxy(proxy)
+        if overlays is not None:
+            out.add_file(OVERLAYS, overlays)
         stats["seconds"] = round(time.perf_counter() - t0, 2)
         out.metadata.setdefault("inpaint", {}).update(stats)
         return out
@@ -422,6 +430,21 @@ def _write_back(t: _WriteBack) -> _Written:
     return _Written(mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)), filled,
                     synth & filled, {"reprojected_pixels": n_reproj,
                                      "plane_pixels": plane_px, "membrane_pixels": membrane})
+
+
+#: the output scene's folder of overlays, one ``<view id>.jpg`` per edited view
+OVERLAYS = "inpaint_overlays"
+
+
+def overlay(image: np.ndarray, reprojected: np.ndarray, synthesised: np.ndarray,
+            opacity: float = 0.5) -> np.ndarray:
+    """The result as Fig. 3.12's third row (linear RGB in and out): pixels filled by
+    reprojection from other views tinted magenta, pixels synthesised by inpainting blue,
+    each at ``opacity`` over the displayed (sRGB) colour."""
+    shown = mvframe.imageio.linear_to_srgb(np.clip(image, 0.0, 1.0))
+    for where, colour in ((reprojected, (1.0, 0.0, 1.0)), (synthesised, (0.0, 0.0, 1.0))):
+        shown[where] = (1 - opacity) * shown[where] + opacity * np.asarray(colour)
+    return mvframe.imageio.srgb_to_linear(shown).astype(np.float32)
 
 
 def _extend(content: np.ndarray, region: np.ndarray) -> np.ndarray:
