@@ -93,6 +93,17 @@ def test_inpaint_removes_the_box(box_room, tmp_path):
     assert np.median(d_res[m] - d_src[m]) > 0.3
 
 
+def test_no_overlays(box_room, tmp_path):
+    path, _, _ = box_room
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--select-box", box_arg(), "--no-overlays",
+                "--out", out)
+    assert p.returncode == 0, p.stderr
+    res = Scene.load(out)
+    assert "inpaint_overlays" not in res.files and not (out / "inpaint_overlays").exists()
+    assert any(v.mask("inpainted").any() for v in res.views)
+
+
 def test_selection_covering_nothing(box_room, tmp_path):
     path, _, _ = box_room
     out = tmp_path / "o"

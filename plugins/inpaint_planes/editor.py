@@ -48,6 +48,9 @@ class InpaintParams(mvframe.Params):
                           "(lund's road), lower PSNR on the synthetic benches")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
+    overlays: bool = Field(True, description="write the output scene's inpaint_overlays "
+                           "folder: each edited view with the reprojected pixels magenta "
+                           "and the synthesised blue (Fig. 3.12)")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
     gamma: float = Field(10.0, ge=0, description="weight of the proxy distance in eq. 3.8")
     shadows: Literal["keep", "remove"] = Field(
@@ -82,7 +85,8 @@ class Inpaint(mvframe.Editor):
     (thesis chapter 3). Writes the inpainted images, the inpainted proxy and the mask
     layers ``inpainted``, ``inpainted_reprojected`` and ``inpainted_synthesised`` (and
     ``shadow_removed`` with ``--shadows remove``), and the :data:`OVERLAYS` folder: each
-    edited view with those layers shown as in Fig. 3.12 (:func:`overlay`)."""
+    edited view with those layers shown as in Fig. 3.12 (:func:`overlay`; not with
+    ``--no-overlays``)."""
 
     name = "inpaint"
     summary = "multi-view object removal in rectified planes (thesis ch. 3)"
@@ -167,7 +171,7 @@ class Inpaint(mvframe.Editor):
             # a few views at a time, so that only their results are held before writing
             step = _batch(ctx)
             tracker = ctx.progress.track("inpaint write-back", len(todo))
-            if overlays is None:
+            if overlays is None and params.overlays:
                 overlays = ctx.scratch("inpaint-overlays")
             for i in range(0, len(todo), step):
                 batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
@@ -182,8 +186,10 @@ class Inpaint(mvframe.Editor):
                     out.set_mask(vid, "inpainted", res.filled)
                     out.set_mask(vid, "inpainted_synthesised", res.synthesised)
                     out.set_mask(vid, "inpainted_reprojected", res.filled & ~res.synthesised)
-                    mvframe.imageio.write_image(overlays / f"{vid}.jpg", overlay(
-                        res.image, res.filled & ~res.synthesised, res.synthesised), "srgb8")
+                    if overlays is not None:
+                        mvframe.imageio.write_image(overlays / f"{vid}.jpg", overlay(
+                            res.image, res.filled & ~res.synthesised, res.synthesised),
+                            "srgb8")
                     for k, n in res.counts.items():
                         stats[k] = stats.get(k, 0) + n
             done += results
