@@ -7,6 +7,7 @@ from inpaint_fixture import BOX, make_box_room
 from conftest import run_cli, tree_hash
 from mvframe import RunContext, Scene, imageio, metrics
 from mvframe_inpaint_planes import selection
+from mvframe_inpaint_planes.editor import OVERLAYS
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +65,7 @@ def test_inpaint_removes_the_box(box_room, tmp_path):
         rep = res.view(v.id).mask("inpainted_reprojected")
         assert not (syn & rep).any() and np.array_equal(syn | rep, filled)
         # the overlay (Fig. 3.12, row 3): reprojected magenta, synthesised blue
-        shown = imageio.tonemap(imageio.read_image(res.files["inpaint_overlays"]
-                                                   / f"{v.id}.jpg"))
+        shown = imageio.tonemap(imageio.read_image(res.files[OVERLAYS] / f"{v.id}.jpg"))
         plain = imageio.tonemap(res.view(v.id).image())
         lift = shown - plain
         if rep.sum() > 20:
@@ -100,7 +100,7 @@ def test_no_overlays(box_room, tmp_path):
                 "--out", out)
     assert p.returncode == 0, p.stderr
     res = Scene.load(out)
-    assert "inpaint_overlays" not in res.files and not (out / "inpaint_overlays").exists()
+    assert OVERLAYS not in res.files and not (out / OVERLAYS).exists()
     assert any(v.mask("inpainted").any() for v in res.views)
 
 

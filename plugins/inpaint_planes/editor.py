@@ -185,11 +185,11 @@ class Inpaint(mvframe.Editor):
                     out.set_image(vid, res.image)
                     out.set_mask(vid, "inpainted", res.filled)
                     out.set_mask(vid, "inpainted_synthesised", res.synthesised)
-                    out.set_mask(vid, "inpainted_reprojected", res.filled & ~res.synthesised)
+                    reprojected = res.filled & ~res.synthesised
+                    out.set_mask(vid, "inpainted_reprojected", reprojected)
                     if overlays is not None:
                         mvframe.imageio.write_image(overlays / f"{vid}.jpg", overlay(
-                            res.image, res.filled & ~res.synthesised, res.synthesised),
-                            "srgb8")
+                            res.image, reprojected, res.synthesised), "srgb8")
                     for k, n in res.counts.items():
                         stats[k] = stats.get(k, 0) + n
             done += results
