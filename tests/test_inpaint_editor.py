@@ -104,6 +104,27 @@ def test_no_overlays(box_room, tmp_path):
     assert any(v.mask("inpainted").any() for v in res.views)
 
 
+def test_the_runs_seed_is_the_editors_default(box_room, tmp_path):
+    # `mvframe --seed N chain ... inpaint` drew with seed 0 whatever N: the editor had a
+    # seed of its own, default 0; it now defaults to the run's
+    path, _, _ = box_room
+    runs = {}
+    for name, before, after in (("run", ["--seed", "3"], []), ("editor", [], ["--seed", "3"]),
+                                ("zero", [], [])):
+        out = tmp_path / name
+        p = run_cli("-q", *before, "chain", path, "inpaint", "--select-box", box_arg(),
+                    *after, "--no-overlays", "--out", out)
+        assert p.returncode == 0, p.stderr
+        runs[name] = Scene.load(out)
+    seeds = {k: r.metadata["inpaint"]["seed"] for k, r in runs.items()}
+    assert seeds == {"run": 3, "editor": 3, "zero": 0}
+    same = [np.array_equal(runs["run"].view(v.id).image(), runs["editor"].view(v.id).image())
+            for v in runs["run"].views]
+    other = [np.array_equal(runs["run"].view(v.id).image(), runs["zero"].view(v.id).image())
+             for v in runs["run"].views]
+    assert all(same) and not all(other)
+
+
 def test_selection_covering_nothing(box_room, tmp_path):
     path, _, _ = box_room
     out = tmp_path / "o"

@@ -187,7 +187,7 @@ class InpaintBenchmark(mvframe.Benchmark):
         for method in methods:
             depth_err = None
             if method == "planes":
-                ip = InpaintParams(layer=params.layer, dilate=params.dilate, seed=ctx.seed,
+                ip = InpaintParams(layer=params.layer, dilate=params.dilate,
                                    shadows=params.shadows, cleaning=params.cleaning)
 
                 def run_planes(ip=ip):

@@ -65,7 +65,7 @@ class InpaintParams(mvframe.Params):
         "'vote' removes it when it is seen in targets more often than outside them, which "
         "also drops an object's vertices that an MVS proxy fattens past its masks or leaves "
         "unhidden where it lacks an occluder (docs/inpaint.md)")
-    seed: int = Field(0, description="random seed")
+    seed: int | None = Field(None, description="random seed (default: the run's --seed)")
 
     @model_validator(mode="after")
     def _one_selection(self) -> InpaintParams:
@@ -114,6 +114,8 @@ class Inpaint(mvframe.Editor):
     def apply(self, scene: mvframe.Scene, params: InpaintParams,
               ctx: mvframe.RunContext) -> mvframe.Scene:
         t0 = time.perf_counter()
+        if params.seed is None:  # the run's seed, as every other random draw of the run
+            params = params.model_copy(update={"seed": ctx.seed})
         masks = self._masks(scene, params, ctx)
         if not any(m.any() for m in masks.values()):
             raise mvframe.InputError("inpaint: the selection covers no pixel in any view")
@@ -141,7 +143,8 @@ class Inpaint(mvframe.Editor):
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
         overlays: Path | None = None
-        stats = {"metres_per_unit": units.metres_per_unit, "units_from": units.source,
+        stats = {"seed": params.seed, "metres_per_unit": units.metres_per_unit,
+                 "units_from": units.source,
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0, "shadow_views": len(shaded.vids),
