@@ -34,7 +34,7 @@ from .core.errors import (
 )
 from .core.hookspecs import hookimpl
 from .core.proxy import Hits, Proxy
-from .core.scene import EditRecord, Lighting, Scene, Sun, View
+from .core.scene import EditRecord, Lighting, Scene, Sun, View, safe_file_name
 
 __version__ = "0.1.0"
 
@@ -44,6 +44,7 @@ __all__ = [
     "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer",
     "RequirementError", "RunContext",
     "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
-    "View", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics", "units",
+    "View", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics",
+    "safe_file_name", "units",
     "__version__",
 ]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import ConfigDict
 
-from mvframe import Exporter, Params, RunContext, Scene, geometry, imageio
+from mvframe import Exporter, Params, RunContext, Scene, geometry, imageio, safe_file_name
 
 from . import colmap_io
 from ._common import load_sparse_points
@@ -42,11 +42,6 @@ class TransformsExportParams(Params):
     """Comma-separated mask layers written as nerfstudio masks (0 = ignore the pixel)."""
 
 
-def _safe(name: str) -> str:
-    out = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
-    return out.strip(".") or "_"
-
-
 def export_image(task: tuple[str, str, str]) -> str:
     """Per-view work: copy an sRGB 8-bit JPEG/PNG, else encode it to an sRGB PNG."""
     src, encoding, dst = task
@@ -65,7 +60,7 @@ def export_images(scene: Scene, folder: Path, ctx: RunContext) -> list[str]:
         ext = v.image_path.suffix.lower()
         if not (v.encoding == "srgb8" and ext in (".jpg", ".jpeg", ".png")):
             ext = ".png"
-        base, stem, k = _safe(v.id), _safe(v.id), 1
+        base, stem, k = safe_file_name(v.id), safe_file_name(v.id), 1
         while stem.lower() in used:  # unique stems: masks are named after them
             stem, k = f"{base}~{k}", k + 1
         used.add(stem.lower())

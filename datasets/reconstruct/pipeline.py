@@ -33,6 +33,7 @@ from mvframe import (
     RunContext,
     Scene,
     View,
+    safe_file_name,
 )
 
 from .consistency import consistent_views
@@ -281,11 +282,6 @@ def _sparse_xyz(scene: Scene) -> np.ndarray | None:
         return np.asarray(z["xyz"], dtype=np.float64)
 
 
-def _safe(name: str) -> str:
-    out = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
-    return out.strip(".") or "_"
-
-
 def load_depth_map(path: Path) -> tuple[Camera, np.ndarray, np.ndarray]:
     """Read one ``mvs/VIEW.npz``: ``(camera at the map's size, depth (h, w), confidence)``."""
     with np.load(path) as z:
@@ -390,7 +386,7 @@ class CpuReconstructor(Reconstructor):
         min_cons = min(min_cons, max(1, min(len(n) for n in ranked)))
         mvs_dir = out.staging / MVS_FILE  # type: ignore[operator]
         mvs_dir.mkdir(parents=True, exist_ok=True)
-        finals = [mvs_dir / f"{_safe(v.id)}.npz" for v in views]
+        finals = [mvs_dir / f"{safe_file_name(v.id)}.npz" for v in views]
         ftasks = [_FilterTask(ref_raw=geoms[i], ref_cam=mvs_cams[i],
                               src_raw=tuple(geoms[j] for j in ranked[i]),
                               src_cams=tuple(mvs_cams[j] for j in ranked[i]),

@@ -364,7 +364,7 @@ class Scene:
             raise ValueError(f"set_image({view_id!r}): shape {image.shape} does not match the "
                              f"camera {v.camera.size}")
         enc = encoding or v.encoding
-        p = self._unique(f"images/{_safe(view_id)}{imageio.extension_for(enc)}")
+        p = self._unique(f"images/{safe_file_name(view_id)}{imageio.extension_for(enc)}")
         imageio.write_image(p, image, enc)
         self._replace_view(view_id, image_path=p, encoding=enc)
 
@@ -386,7 +386,7 @@ class Scene:
             if mask.shape != (v.camera.height, v.camera.width):
                 raise ValueError(f"set_mask({view_id!r}, {layer!r}): shape {mask.shape} does "
                                  f"not match the camera {v.camera.size}")
-            p = self._unique(f"masks/{_safe(layer)}/{_safe(view_id)}.png")
+            p = self._unique(f"masks/{safe_file_name(layer)}/{safe_file_name(view_id)}.png")
             imageio.write_mask(p, mask)
             masks[layer] = p
         self._replace_view(view_id, mask_paths=masks)
@@ -504,8 +504,8 @@ class Scene:
 
         views = []
         for v in self._views:
-            img = place(v.image_path, f"images/{_safe(v.id)}{v.image_path.suffix.lower()}")
-            masks = {k: place(p, f"masks/{_safe(k)}/{_safe(v.id)}.png")
+            img = place(v.image_path, f"images/{safe_file_name(v.id)}{v.image_path.suffix.lower()}")
+            masks = {k: place(p, f"masks/{safe_file_name(k)}/{safe_file_name(v.id)}.png")
                      for k, p in v.mask_paths.items()}
             views.append(ViewRecord(id=v.id, camera=v.camera,
                                     image=ImageRecord(path=img, encoding=v.encoding),
@@ -516,7 +516,7 @@ class Scene:
             attrs = (place(self.proxy_attributes, "proxy/attributes.npz")
                      if self.proxy_attributes is not None else None)
             proxy = ProxyRecord(mesh=mesh, attributes=attrs)
-        files = {k: place(p, _safe(k) + (p.suffix if p.is_file() else ""))
+        files = {k: place(p, safe_file_name(k) + (p.suffix if p.is_file() else ""))
                  for k, p in self.files.items()}
         model = SceneModel(name=self.name, up=self._up, metric_scale=self.metric_scale,
                            views=views, proxy=proxy, lighting=self.lighting, files=files,
@@ -548,8 +548,9 @@ def edit_record(editor: str, plugin: str, version: str, params: dict[str, Any],
                       time=datetime.now(UTC).isoformat(timespec="seconds"), seconds=seconds)
 
 
-def _safe(name: str) -> str:
-    """A file-name-safe version of a view id or layer name."""
+def safe_file_name(name: str) -> str:
+    """A file-name-safe version of a view id or layer name (what every file named after
+    one uses)."""
     out = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
     return out.strip(".") or "_"
 

@@ -191,7 +191,8 @@ class Inpaint(mvframe.Editor):
                     reprojected = res.filled & ~res.synthesised
                     out.set_mask(vid, "inpainted_reprojected", reprojected)
                     if overlays is not None:
-                        mvframe.imageio.write_image(overlays / f"{vid}.jpg", overlay(
+                        name = f"{mvframe.safe_file_name(vid)}.jpg"
+                        mvframe.imageio.write_image(overlays / name, overlay(
                             res.image, reprojected, res.synthesised), "srgb8")
                     for k, n in res.counts.items():
                         stats[k] = stats.get(k, 0) + n
@@ -441,7 +442,8 @@ def _write_back(t: _WriteBack) -> _Written:
                                      "plane_pixels": plane_px, "membrane_pixels": membrane})
 
 
-#: the output scene's folder of overlays, one ``<view id>.jpg`` per edited view
+#: the output scene's folder of overlays, one ``<view id>.jpg`` per edited view (the id as
+#: :func:`mvframe.safe_file_name` writes it)
 OVERLAYS = "inpaint_overlays"
 
 
