@@ -90,6 +90,30 @@ def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.
     return out
 
 
+def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
+              images: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[str, float]:
+    """The editor's removed pixels split by its own layers: ``psnr_synthesised`` and
+    ``psnr_reprojected`` (mean over the views of the PSNR within each part; reprojected
+    counts every removed pixel not synthesised, from other views directly or through a
+    plane) and ``synthesised_share`` (of all the views' removed pixels)."""
+    syn_psnr, rep_psnr, n_syn, n_all = [], [], 0, 0
+    for k in ids:
+        m = masks[k]
+        v = out.view(k)
+        syn = m & (v.mask("inpainted_synthesised") if "inpainted_synthesised" in v.mask_paths
+                   else np.zeros_like(m))
+        n_syn, n_all = n_syn + int(syn.sum()), n_all + int(m.sum())
+        if syn.any():
+            syn_psnr.append(mvframe.metrics.psnr(images[k], truth[k], syn))
+        if (m & ~syn).any():
+            rep_psnr.append(mvframe.metrics.psnr(images[k], truth[k], m & ~syn))
+    def mean(xs: list[float]) -> float:
+        return float(np.mean(xs)) if xs else float("nan")
+
+    return {"psnr_synthesised": mean(syn_psnr), "psnr_reprojected": mean(rep_psnr),
+            "synthesised_share": n_syn / max(1, n_all)}
+
+
 def consistency(images: dict[str, np.ndarray], masks: dict[str, np.ndarray], scene,
                 truth: mvframe.Proxy, neighbours: int = 3) -> float:
     """Mean absolute colour difference (tone-mapped, [0, 1]) between inpainted pixels of a
@@ -196,6 +220,7 @@ class InpaintBenchmark(mvframe.Benchmark):
                 out, secs, peak = mvframe.measure(run_planes)
                 images = {k: out.view(k).image() for k in ids}
                 depth_err = depth_error(out.proxy, truth, scene, masks, metres)
+                split = _by_layer(out, ids, masks, images, truth_img)
             elif method == "telea":
                 images, secs, peak = mvframe.measure(
                     lambda: {k: _telea(scene.view(k).image(), masks[k]) for k in ids})
@@ -217,6 +242,8 @@ class InpaintBenchmark(mvframe.Benchmark):
             r = {key: float(np.nanmean([row[key] for row in rows]))
                  for key in ("psnr", "ssim", "l1")}
             r["consistency"] = consistency(images, masks, scene, truth)
+            if method == "planes":
+                r.update(split)
             if depth_err is not None:
                 r["depth_error_m"], r["depth_coverage"] = depth_err
             per = n if method in ("planes", "reprojection_only") else len(ids)
