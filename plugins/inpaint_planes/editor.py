@@ -142,7 +142,7 @@ class Inpaint(mvframe.Editor):
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
-        overlays: Path | None = None
+        overlays = ctx.scratch("inpaint-overlays") if params.overlays else None
         stats = {"seed": params.seed, "metres_per_unit": units.metres_per_unit,
                  "units_from": units.source,
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
@@ -174,8 +174,6 @@ class Inpaint(mvframe.Editor):
             # a few views at a time, so that only their results are held before writing
             step = _batch(ctx)
             tracker = ctx.progress.track("inpaint write-back", len(todo))
-            if overlays is None and params.overlays:
-                overlays = ctx.scratch("inpaint-overlays")
             for i in range(0, len(todo), step):
                 batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
                          for vid in todo[i:i + step]]
