@@ -63,15 +63,19 @@ def _patchmatch(image: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
     return mvframe.imageio.srgb_to_linear(np.clip(out, 0, 1))
 
 
+def _srgb(view: mvframe.View) -> np.ndarray:
+    return mvframe.imageio.linear_to_srgb(view.image())
+
+
 def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.ndarray]:
-    """Target pixels filled from the nearest other view that sees their cleaned-proxy point
-    outside its own target (the editor's reprojection step alone); what no view sees is
-    filled by Telea."""
+    """Target pixels filled from the other views that see their cleaned-proxy point outside
+    their own target, as the editor's reprojection step alone (sRGB-encoded, as the editor
+    compares them); what no view sees is filled by Telea."""
     out = {}
     # each source's image decoded once, whichever target views it lends to (the results
     # of every view are held anyway)
     sources = [Source(v.id, v.camera, cleaned_depth(proxy, v.camera), masks.get(v.id),
-                      functools.cache(v.image)) for v in scene.views]
+                      functools.cache(functools.partial(_srgb, v))) for v in scene.views]
     for v, me in zip(scene.views, sources, strict=True):
         m = masks.get(v.id)
         img = v.image()
@@ -81,7 +85,7 @@ def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.
         vals, ok = reproject_fill(v.camera, m, me.depth, [s for s in sources if s is not me])
         rows, cols = np.nonzero(m)
         fill = img.copy()
-        fill[rows[ok], cols[ok]] = vals[ok]
+        fill[rows[ok], cols[ok]] = mvframe.imageio.srgb_to_linear(vals[ok])
         rest = np.zeros_like(m)
         rest[rows[~ok], cols[~ok]] = True
         if rest.any():

@@ -6,7 +6,9 @@ is seen by another view, unoccluded and outside that view's own target, takes th
 colour: the background is known there, nothing needs synthesising. It works for every
 surface the proxy has, planar or not (bushes, poles, kerbs), and it is consistent between
 views by construction. The source is the nearest view (camera centres) that sees the
-point; what no view sees is left to the rectified-plane inpainting.
+point and whose colour agrees with the other views that see it (:func:`agreeing`: a
+trunk the proxy lacks, in front of the surface in one view, is outvoted); what no view
+sees is left to the rectified-plane inpainting.
 """
 
 from __future__ import annotations
@@ -20,6 +22,10 @@ import mvframe
 
 #: relative depth tolerance of the visibility test (as the proxy cleaning's)
 REL_TOL = 0.02
+#: nearest sources seeing a point whose colours are compared (3 or more needed)
+CONSENSUS = 5
+#: most a lent colour may differ from the sources' median (mean over channels, sRGB)
+COLOUR_TOL = 0.1
 
 
 @dataclass
@@ -36,10 +42,20 @@ class Source:
 
 
 def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray,
-                   sources: list[Source], rel_tol: float = REL_TOL
+                   sources: list[Source], rel_tol: float = REL_TOL,
+                   consensus: int = CONSENSUS, colour_tol: float = COLOUR_TOL
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Colours for the ``target`` pixels (H, W bool) of the view seen by ``camera`` whose
     cleaned-proxy ``depth`` (H, W) point is seen by a source.
+
+    Each point takes the colour of the nearest source (camera centres) that sees it,
+    unless the ``consensus`` nearest sources that see it are three or more and that colour
+    is more than ``colour_tol`` (mean absolute difference over the channels, in the
+    sources' encoding: sRGB in [0, 1] for the editor) from their per-channel median: then
+    the nearest source within ``colour_tol`` of the median lends it, or the one nearest the
+    median where none is. The proxy cannot tell a view that sees the point from one where
+    something it lacks (a tree trunk near the camera, a pole) stands in front; the other
+    views can.
 
     Returns ``values`` (N, C) float32 and ``ok`` (N,) bool for the N target pixels in
     row-major order (``np.nonzero(target)``); ``values`` is NaN where not ``ok``."""
@@ -48,16 +64,16 @@ def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
     has = np.isfinite(d) & (d > 0)
     idx = np.flatnonzero(has)
     X = camera.unproject(np.stack([cols[idx] + 0.5, rows[idx] + 0.5], -1), d[idx])
-    values: np.ndarray | None = None
-    ok = np.zeros(len(rows), bool)
-    todo = np.ones(len(idx), bool)
+    k = max(1, int(consensus))
+    cand: np.ndarray | None = None  # (k, M, C) the colours of the nearest sources seeing
+    count = np.zeros(len(idx), np.int64)
     order = sorted(sources, key=lambda s: float(np.linalg.norm(s.camera.center
                                                                  - camera.center)))
     for src in order:
-        if not todo.any():
+        pend = np.flatnonzero(count < k)
+        if not len(pend):
             break
         cam = src.camera
-        pend = np.flatnonzero(todo)
         uv, z = cam.project(X[pend])
         inside = (z > 0) & cam.in_image(uv)
         if not inside.any():
@@ -72,16 +88,42 @@ def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
         if not seen.any():
             continue
         img = src.image()
-        vals = mvframe.geometry.bilinear_sample(img, uv[seen])
-        if values is None:
-            values = np.full((len(rows), img.shape[-1]), np.nan, np.float32)
-        hit = idx[pend[seen]]
-        values[hit] = vals
-        ok[hit] = True
-        todo[pend[seen]] = False
-    if values is None:
-        values = np.full((len(rows), 3), np.nan, np.float32)
+        if cand is None:
+            cand = np.full((k, len(idx), img.shape[-1]), np.nan, np.float32)
+        p = pend[seen]
+        cand[count[p], p] = mvframe.geometry.bilinear_sample(img, uv[seen])
+        count[p] += 1
+    values = np.full((len(rows), 3 if cand is None else cand.shape[-1]), np.nan, np.float32)
+    ok = np.zeros(len(rows), bool)
+    if cand is None:
+        return values, ok
+    agree = agreeing(cand, np.arange(k)[:, None] < count, colour_tol)
+    chosen = cand[np.argmax(agree, 0), np.arange(len(idx))]  # the nearest that agrees
+    lent = count > 0
+    values[idx[lent]] = chosen[lent]
+    ok[idx[lent]] = True
     return values, ok
+
+
+def agreeing(colours: np.ndarray, valid: np.ndarray, tol: float = COLOUR_TOL,
+             least: int = 3, chunk: int = 1 << 16) -> np.ndarray:
+    """Which candidate colours agree with the others: ``colours`` (K, N, C) of K candidate
+    sources for N points, ``valid`` (K, N) where a source has one. Where a point has at
+    least ``least`` candidates, those within ``tol`` of their per-channel median (mean
+    absolute difference over the channels) agree, or the one nearest the median where
+    none is; elsewhere every valid candidate does. Returns (K, N) bool."""
+    agree = valid.copy()
+    check = np.flatnonzero(valid.sum(0) >= least)
+    for i in range(0, len(check), chunk):
+        sel = check[i:i + chunk]
+        c = np.where(valid[:, sel, None], colours[:, sel], np.nan)
+        dev = np.abs(c - np.nanmedian(c, axis=0)).mean(-1)  # (K, n), NaN where invalid
+        dev = np.where(np.isfinite(dev), dev, np.inf)
+        ok = dev <= tol
+        none = ~ok.any(0)
+        ok[np.argmin(dev[:, none], 0), np.flatnonzero(none)] = True
+        agree[:, sel] = ok
+    return agree
 
 
 def cleaned_depth(proxy: mvframe.Proxy, camera: mvframe.Camera) -> np.ndarray:
