@@ -230,3 +230,24 @@ def test_near_sources_keep_the_holes_surroundings():
     out = patchmatch.inpaint(img, hole, source=src, seed=0)
     assert np.abs(out[50:110, 30:100].mean((0, 1)) - blue).max() < 0.03
     assert np.abs(out[110:125, 200:460].mean((0, 1)) - beige).max() < 0.03
+
+
+
+def test_parallel_planes_tie_broken_by_their_own_votes():
+    """Eq. 3.4 counts the votes of parallel planes together, so a wall and a setback 0.4 m
+    before it tie; the zone goes to the plane its pixels lie on (the wall), not to the one
+    its rays meet first (the setback, in front). One zone: a view of the wall alone."""
+    full, background, planes = corner_scene()
+    rng = np.random.default_rng(2)
+    sp = np.column_stack([rng.uniform(-20, 20, 300), np.full(300, 5.6), rng.uniform(0, 8, 300)])
+    planes = planes + [pl.Plane(np.array([0, -1.0, 0]), -5.6, sp)]
+    pl.orient_bases(planes, np.array([0, 0, 1.0]))
+    cam = Camera.look_at("c", [0.5, -4, 4.0], [0.3, 6, 4.0], [0, 0, 1], 160, 120, 50)
+    depth = background.render_depth(cam)
+    assert np.isfinite(depth).all()  # the wall fills the view
+    res = asg.assign_view(planes, [], cam, depth, np.zeros(depth.shape, bool), 0.05)
+    assert (res.plane == 1).all(), np.unique(res.plane, return_counts=True)
+    # where no pixel votes (no proxy depth), the plane the rays meet first still decides
+    empty = asg.assign_view(planes, [], cam, np.zeros_like(depth), np.zeros(depth.shape, bool),
+                            0.05)
+    assert (empty.plane == 2).all()

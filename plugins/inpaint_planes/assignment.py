@@ -200,10 +200,14 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
     parallel = np.abs(normals @ normals.T) > np.cos(np.radians(parallel_degrees))
     PN = counts @ parallel.T.astype(float)
     e_z = PN.max(axis=1, keepdims=True) - PN  # (Z, planes): eq. 3.4 for every label
-    # zones where the votes tie (none at all: textureless ground without MVS depth, a zone
-    # that is mostly target) go to the plane their rays meet first; below one vote, so
-    # that any evidence decides before it
-    e_z = e_z + 0.5 * (1.0 - first_hit_shares(planes, camera, zones, nz))
+    # eq. 3.4 ties parallel planes (a facade and a setback 0.4 m before it get the same
+    # P_N): among them the plane with more pixels of its own wins; zones where the votes
+    # still tie (none at all: textureless ground without MVS depth, a zone that is mostly
+    # target) go to the plane their rays meet first. Both terms are below one vote, so
+    # that P_N decides before them, and the own votes before the first hit
+    own = counts / np.maximum(counts.max(axis=1, keepdims=True), 1.0)
+    e_z = (e_z + 0.5 * (1.0 - own)
+           + 0.25 * (1.0 - first_hit_shares(planes, camera, zones, nz)))
 
     # connected zones: adjacent pixels whose codes differ by exactly one bit (eq. 3.5)
     allowed: dict[tuple[int, int], set[int]] = {}
