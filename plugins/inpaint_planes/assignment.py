@@ -203,8 +203,8 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
     # eq. 3.4 ties parallel planes (a facade and a setback 0.4 m before it get the same
     # P_N): among them the plane with more pixels of its own wins; zones where the votes
     # still tie (none at all: textureless ground without MVS depth, a zone that is mostly
-    # target) go to the plane their rays meet first. Both terms are below one vote, so
-    # that P_N decides before them, and the own votes before the first hit
+    # target) go to the plane their rays meet first. The two terms together stay below
+    # one vote, so that P_N decides before them; the own votes weigh twice the first hit
     own = counts / np.maximum(counts.max(axis=1, keepdims=True), 1.0)
     e_z = (e_z + 0.5 * (1.0 - own)
            + 0.25 * (1.0 - first_hit_shares(planes, camera, zones, nz)))
