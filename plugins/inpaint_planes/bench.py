@@ -63,22 +63,21 @@ def _patchmatch(image: np.ndarray, mask: np.ndarray, seed: int) -> np.ndarray:
     return mvframe.imageio.srgb_to_linear(np.clip(out, 0, 1))
 
 
-def _srgb(view: mvframe.View) -> np.ndarray:
-    return mvframe.imageio.linear_to_srgb(view.image())
-
-
 def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.ndarray]:
     """Target pixels filled from the other views that see their cleaned-proxy point outside
     their own target, as the editor's reprojection step alone (sRGB-encoded, as the editor
     compares them); what no view sees is filled by Telea."""
     out = {}
-    # each source's image decoded once, whichever target views it lends to (the results
-    # of every view are held anyway)
+    # each view's image decoded once, as the target and as a source of the others (the
+    # results of every view are held anyway)
+    linear = {v.id: functools.cache(v.image) for v in scene.views}
     sources = [Source(v.id, v.camera, cleaned_depth(proxy, v.camera), masks.get(v.id),
-                      functools.cache(functools.partial(_srgb, v))) for v in scene.views]
+                      functools.cache(lambda k=v.id: mvframe.imageio.linear_to_srgb(
+                          linear[k]())))
+               for v in scene.views]
     for v, me in zip(scene.views, sources, strict=True):
         m = masks.get(v.id)
-        img = v.image()
+        img = linear[v.id]()
         if m is None or not m.any():
             out[v.id] = img
             continue
@@ -111,6 +110,7 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
             syn_psnr.append(mvframe.metrics.psnr(images[k], truth[k], syn))
         if (m & ~syn).any():
             rep_psnr.append(mvframe.metrics.psnr(images[k], truth[k], m & ~syn))
+
     def mean(xs: list[float]) -> float:
         return float(np.mean(xs)) if xs else float("nan")
 
