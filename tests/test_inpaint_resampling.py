@@ -248,6 +248,28 @@ def test_poisson_blend_removes_the_seam_of_an_offset_patch():
     np.testing.assert_allclose(poisson_blend(base, region, base + 0.3), base, atol=1e-4)
 
 
+def test_poisson_blend_agree_ignores_the_boundary_that_is_not_the_content():
+    # the fill is the background, 0.02 off its surroundings (a view-dependent difference);
+    # below the region the boundary is a dark band (what the removed object left)
+    h, w = 48, 64
+    base = np.full((h, w, 3), 0.5)
+    region = np.zeros((h, w), bool)
+    region[12:36, 16:48] = True
+    image = base.copy()
+    image[36:40, 10:54] = 0.1
+    fill = np.full((h, w, 3), 0.52)
+    pulled = poisson_blend(image, region, fill)
+    robust = poisson_blend(image, region, fill, agree=0.1)
+    # all of the boundary pulls the fill down towards the band; the agreeing one only
+    # brings it to its surroundings' 0.5
+    assert pulled[region].mean() < 0.45
+    np.testing.assert_allclose(robust[region], 0.5, atol=1e-3)
+    np.testing.assert_array_equal(robust[~region], image[~region].astype(np.float32))
+    # with no boundary agreeing, the content is kept as it is
+    np.testing.assert_allclose(poisson_blend(image * 0 + 0.1, region, fill, agree=0.1)[region],
+                               0.52, atol=1e-3)
+
+
 def test_seam_blending_of_two_sources_with_a_brightness_offset():
     h, w = 48, 64
     base = smooth_image(h, w)

@@ -44,9 +44,11 @@ def test_sky_light_half_blocked_by_a_wall():
     assert abs(e_clean2.mean() - (0.5 + 0.5 * 0.3)) < 0.03
 
 
-def _lit_scene(tmp_path, k_true=(6.0, 4.0, 2.0), seed=0):
+def _lit_scene(tmp_path, k_true=(6.0, 4.0, 2.0), seed=0, contact=0.0):
     """A ground with a box (the object to remove) and a long wall, rendered with the
-    module's own model I = a (k s c + E) at a known k; the box is the mask layer."""
+    module's own model I = a (k s c + E) at a known k; the box is the mask layer. With
+    ``contact`` > 0, the ground within that distance of the box's footprint gets a tenth
+    of the sky light and no sun (what a car's body leaves the road beside it)."""
     ground = quad(-20, -20, 20, 20)
     bv, bf = box_mesh((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
     wv, wf = box_mesh((-8.0, 8.0, 0.0), (8.0, 8.5, 3.0))
@@ -77,6 +79,11 @@ def _lit_scene(tmp_path, k_true=(6.0, 4.0, 2.0), seed=0):
         c = np.maximum(0, Nn[idx] @ sun)
         s = shading.sun_visible(X[idx], Nn[idx], sun, full, 1e-3) & (c > 0)
         E, _ = shading.sky_light(X[idx], Nn[idx], full, None, 1e-3, 0.0, n_rays=64)
+        if contact > 0:
+            P = X[idx]
+            gap = np.hypot(np.clip(P[:, 0], 0, 1) - P[:, 0], np.clip(P[:, 1], 0, 1) - P[:, 1])
+            band = (np.abs(P[:, 2]) < 1e-3) & (gap > 0) & (gap < contact)
+            s, E = s & ~band, np.where(band, 0.1 * E, E)
         img[idx] = albedo[idx] * (k * (s * c)[:, None] + E[:, None]) * 0.1
         img[~ok] = 0.8  # sky
         scene.set_image(cam.id, img.reshape(H, W, 3).astype(np.float32), "linear_exr")
@@ -158,6 +165,116 @@ def test_inpaint_shadows_remove(tmp_path):
         untouched = ~m & ~res.view(vid).mask("inpainted")
         np.testing.assert_allclose(b[untouched], a[untouched], atol=0.01)
     assert res.metadata["inpaint"]["shadow_views"] == len(changed)
+
+
+def _band(scene, vid, cleaned, contact):
+    """Where view ``vid`` sees the ground within ``contact`` of the box (H, W) bool."""
+    cam = scene.view(vid).camera
+    o, d = cam.rays()
+    X = o + d.reshape(-1, 3) * cleaned.intersect(o, d.reshape(-1, 3)).t[:, None]
+    X = np.nan_to_num(X, posinf=1e9, neginf=-1e9).reshape(H, W, 3)
+    gap = np.hypot(np.clip(X[..., 0], 0, 1) - X[..., 0], np.clip(X[..., 1], 0, 1) - X[..., 1])
+    return (np.abs(X[..., 2]) < 1e-3) & (gap > 0) & (gap < contact)
+
+
+def test_contact_shadow_finds_the_band_beside_the_box_and_no_other_shadow(tmp_path):
+    scene, sun, k, box = _lit_scene(tmp_path, contact=0.5)
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    masks = layer_masks(scene, "remove")
+    keep = kept_faces(scene, masks, ctx)
+    cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
+    n, u, v = np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    fp = shading.footprint(removed, n, 0.0, u, v, shading.CONTACT_HEIGHT_M)
+    assert len(fp) and fp.min() > -0.01 and fp.max() < 1.01
+    found = 0
+    for view in scene.views:
+        m = masks[view.id]
+        dark = shading.contact_shadow(shading.ContactTask(
+            view, m, n, 0.0, u, v, cleaned, fp, shading.CONTACT_REACH_M,
+            shading.CONTACT_NEAR_M))
+        band = _band(scene, view.id, cleaned, 0.5) & ~m
+        if dark is None:
+            assert band.sum() < 20
+            continue
+        assert not (dark & m).any()
+        # the band (a few pixels wide here), but for its edge pixels, which the 2-pixel
+        # blur mixes with the lit box and ground beside it
+        core = cv2.erode(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        assert dark[core].mean() > 0.75, dark[core].mean()
+        # nothing else: not the box's or the wall's cast shadow, not the far ground
+        near_band = cv2.dilate(band.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        assert (dark & ~near_band).sum() <= 0.02 * dark.sum()
+        found += int(core.sum())
+    assert found > 60
+
+
+def test_contact_shadow_takes_only_dark_ground_that_touches_the_target(tmp_path):
+    """A stray removed vertex 3 m from the box, beside a dark patch of ground that does not
+    touch the box's mask (lund's cleaning leaves such vertices along the street): the patch
+    is not the box's shadow. Joined to the mask, it is taken."""
+    from types import SimpleNamespace
+
+    scene, sun, k, box = _lit_scene(tmp_path, contact=0.5)
+    ctx = RunContext(cache_dir=tmp_path / "cache")
+    masks = layer_masks(scene, "remove")
+    keep = kept_faces(scene, masks, ctx)
+    cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
+    n, u, v = np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    fp = shading.footprint(removed, n, 0.0, u, v, shading.CONTACT_HEIGHT_M)
+    view = scene.view("v1")
+    cam = view.camera
+    o, d = cam.rays()
+    X = o + d.reshape(-1, 3) * cleaned.intersect(o, d.reshape(-1, 3)).t[:, None]
+    X = np.nan_to_num(X, posinf=1e9, neginf=-1e9).reshape(H, W, 3)
+    patch = (np.hypot(X[..., 0] - 4.0, X[..., 1] + 1.0) < 0.6) & (np.abs(X[..., 2]) < 1e-3)
+    assert patch.sum() > 20
+    img = view.image().copy()
+    img[patch] *= 0.02
+    dark_view = SimpleNamespace(camera=cam, image=lambda: img)
+    stray = np.concatenate([fp, [[4.0, -1.0]]])
+
+    def taken(mask):
+        return shading.contact_shadow(shading.ContactTask(
+            dark_view, mask, n, 0.0, u, v, cleaned, stray, shading.CONTACT_REACH_M,
+            shading.CONTACT_NEAR_M))
+
+    m = masks["v1"]
+    alone = taken(m)
+    assert alone is not None and alone[_band(scene, "v1", cleaned, 0.5)].any()
+    assert not alone[patch].any()
+    # a target that reaches the patch (a selection drawn over it): now it is taken
+    rows, cols = np.nonzero(patch)
+    joined = m.copy()
+    joined[rows.min():rows.max() + 1, cols.min() - 2:cols.min() + 6] = True
+    with_patch = taken(joined)
+    assert with_patch[patch & ~joined].mean() > 0.75
+
+
+def test_inpaint_shadows_contact_fills_the_band(tmp_path):
+    _lit_scene(tmp_path, contact=0.5)
+    path = tmp_path / "scene"
+    out = tmp_path / "out"
+    p = run_cli("-q", "chain", path, "inpaint", "--dilate", "1", "--out", out)  # the default
+    assert p.returncode == 0, p.stderr
+    res, scene = Scene.load(out), Scene.load(path)
+    assert res.metadata["inpaint"]["contact_pixels"] > 100
+    cleaned = submesh(scene.proxy, kept_faces(scene, layer_masks(scene, "remove"),
+                                              RunContext(cache_dir=tmp_path / "c")))
+    for view in scene.views:
+        band = _band(scene, view.id, cleaned, 0.5) & ~view.mask("remove")
+        core = cv2.erode(band.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        if core.sum() < 10:
+            continue
+        filled = res.view(view.id).mask("inpainted") & core
+        assert filled.sum() > 0.75 * core.sum()
+        # filled from the ground around it, several times brighter than the band was
+        a, b = view.image()[filled].mean(), res.view(view.id).image()[filled].mean()
+        assert b > 3 * a, (a, b)
+    # and 'keep', chapter 3's behaviour, leaves the band as it is
+    p = run_cli("-q", "chain", path, "inpaint", "--dilate", "1", "--shadows", "keep",
+                "--out", tmp_path / "keep")
+    assert p.returncode == 0, p.stderr
+    assert Scene.load(tmp_path / "keep").metadata["inpaint"]["contact_pixels"] == 0
 
 
 def test_shadows_remove_needs_a_sun(tmp_path):

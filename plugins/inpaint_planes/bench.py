@@ -31,8 +31,9 @@ class InpaintBenchParams(mvframe.Params):
     views: int = Field(0, ge=0, description="evaluate only the first N views (0: all)")
     methods: str = Field("planes,telea,patchmatch_per_view,reprojection_only",
                          description="methods to run, comma-separated")
-    shadows: Literal["keep", "remove"] = Field(
-        "keep", description="the editor's --shadows for `planes` (the baselines keep them)")
+    shadows: Literal["keep", "contact", "remove"] = Field(
+        "contact", description="the editor's --shadows for `planes` (the baselines keep "
+        "them)")
     cleaning: Cleaning = Field(
         "vote", description="the editor's --cleaning, for `planes` and for the cleaned "
         "proxy `reprojection_only` fills through")

@@ -20,7 +20,7 @@ from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import GroupResult, Settings, inpaint_group
 from .rectify import footprint
-from .reproject import Source, cleaned_depth, reproject_fill
+from .reproject import COLOUR_TOL, Source, cleaned_depth, reproject_fill
 
 
 class InpaintParams(mvframe.Params):
@@ -53,12 +53,14 @@ class InpaintParams(mvframe.Params):
                            "and the synthesised blue (Fig. 3.12)")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
     gamma: float = Field(10.0, ge=0, description="weight of the proxy distance in eq. 3.8")
-    shadows: Literal["keep", "remove"] = Field(
-        "keep", description="the removed objects' cast shadows and the sky they hid from "
-        "their surroundings: 'keep' leaves them, as chapter 3 does; 'remove' undoes both in "
-        "every view through the proxy (needs the sun direction in the scene's lighting, "
-        "and proxy surface around the objects: it helps with accurate geometry and hurts "
-        "on a sparse reconstruction, docs/inpaint.md)")
+    shadows: Literal["keep", "contact", "remove"] = Field(
+        "contact", description="the removed objects' cast shadows and the sky they hid "
+        "from their surroundings: 'keep' leaves them, as chapter 3 does; 'contact' fills, "
+        "with the selection, the ground beside them darker than any shadow around it (the "
+        "black band under a car); 'remove' does that and undoes the rest in every view "
+        "through the proxy (needs the sun direction in the scene's lighting, and proxy "
+        "surface around the objects: it helps with accurate geometry and hurts on a sparse "
+        "reconstruction, docs/inpaint.md)")
     cleaning: Cleaning = Field(
         "vote", description="how the proxy is cleaned of the removed objects (3.4.3.3): "
         "'visible' removes a vertex seen in a target and never outside one, as the thesis; "
@@ -137,7 +139,10 @@ class Inpaint(mvframe.Editor):
         keep = kept_faces(scene, masks, ctx, rule=params.cleaning)
         cleaned = submesh(scene.proxy, keep)
         shaded = self._shading(scene, out, params, masks, cleaned, keep, units, ctx)
-        for vid, dark in shaded.fill.items():  # too dark to brighten: filled with the rest
+        contact = self._contact(scene, out, params, masks, planes, keep, cleaned, shaded,
+                                units, ctx)
+        for vid, dark in (*shaded.fill.items(), *contact.items()):
+            # too dark to brighten: filled with the rest
             masks[vid] = dark if masks.get(vid) is None else masks[vid] | dark
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
@@ -148,6 +153,7 @@ class Inpaint(mvframe.Editor):
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0, "shadow_views": len(shaded.vids),
+                 "contact_pixels": int(sum(d.sum() for d in contact.values())),
                  "sun_sky_ratio": shaded.k.tolist() if shaded.k is not None else None}
         worker = ctx.worker()
         for members in order:
@@ -223,7 +229,7 @@ class Inpaint(mvframe.Editor):
         there), with a ``shadow_removed`` mask layer of what changed; the masks are not
         touched (the pixels to add to them are returned)."""
         sun = scene.lighting.sun
-        if params.shadows == "keep" or sun is None or keep.all():
+        if params.shadows != "remove" or sun is None or keep.all():
             return _Shaded(set(), None)
         d = np.asarray(sun.direction, float)
         offset = units(shading.OFFSET_M)
@@ -255,11 +261,39 @@ class Inpaint(mvframe.Editor):
                         done.fill[vid] = r[2]
         return done
 
+    def _contact(self, scene, out, params: InpaintParams, masks, planes: list[Plane],
+                 keep, cleaned, shaded: _Shaded, units, ctx) -> dict[str, np.ndarray]:
+        """Each view's contact shadow of the removed objects (shading.contact_shadow), on
+        the images as the shading stage left them: pixels to add to the targets."""
+        ground = next((p for p in planes if p.is_ground), None)
+        if params.shadows == "keep" or ground is None or keep.all():
+            return {}
+        fp = shading.footprint(submesh(scene.proxy, ~keep), ground.normal, ground.d,
+                               ground.u, ground.v, units(shading.CONTACT_HEIGHT_M))
+        if not len(fp):
+            return {}
+        vids = [v.id for v in scene.views]
+        tasks = [shading.ContactTask(
+            out.view(v) if v in shaded.vids else scene.view(v), masks.get(v), ground.normal,
+            ground.d, ground.u, ground.v, cleaned, fp, units(shading.CONTACT_REACH_M),
+            units(shading.CONTACT_NEAR_M)) for v in vids]
+        res = ctx.map(shading.contact_shadow, tasks, label="inpaint contact shadows")
+        return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
+
     def _settings(self, units: mvframe.units.Units, params: InpaintParams) -> Settings:
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
                         patch_size=params.patch_size, seed=params.seed,
                         texture=params.texture,
                         metres_per_unit=units.metres_per_unit, alpha=units(ALPHA_M))
+
+
+#: the write-back's blend is pulled only by the boundary pixels within this of the fill
+#: (sRGB, mean over the channels; None: by all of them, as 3.4.4). 3.4.4 blends "to
+#: compensate for view-dependent color differences"; a boundary pixel further off than
+#: the colours of one surface seen from two views (the vote's tolerance) is not the fill's
+#: surface at all (the removed object's shadow or outline past its mask) and pulled every
+#: fill towards it: on court32_rec, 2.5 dB (docs/benchmarks.md, session 14)
+BLEND_AGREE: float | None = COLOUR_TOL
 
 
 def _batch(ctx: mvframe.RunContext) -> int:
@@ -425,7 +459,7 @@ def _write_back(t: _WriteBack) -> _Written:
         base[reproj] = new[reproj]
         guide = _extend(new, planar)
         base[rest] = guide[rest]
-        new = poisson.blend_into(base, guide, planar)
+        new = poisson.blend_into(base, guide, planar, agree=BLEND_AGREE)
     membrane = 0
     if rest.any():
         # pixels no rectified image covers (slivers at plane boundaries): membrane fill

@@ -110,7 +110,8 @@ def _bbox(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
 
 
 def poisson_blend(image: np.ndarray, region: np.ndarray, guidance: np.ndarray, *,
-                  lam: float = 1e-6, direct_max: int = DIRECT_MAX) -> np.ndarray:
+                  lam: float = 1e-6, agree: float | None = None,
+                  direct_max: int = DIRECT_MAX) -> np.ndarray:
     """Blend ``guidance`` into ``image`` over ``region`` (seamless cloning).
 
     image (H, W, C) the original (its pixels around the region are the Dirichlet boundary),
@@ -118,7 +119,11 @@ def poisson_blend(image: np.ndarray, region: np.ndarray, guidance: np.ndarray, *
     the result keeps inside the region (e.g. the inpainted view; only its values on the
     region and its outer 1-pixel ring are read, so NaN elsewhere is allowed). lam: a tiny
     pull towards the guidance that keeps a region with no boundary (e.g. the whole image)
-    well posed. Returns (H, W, C) float32: ``image`` outside the region."""
+    well posed. agree: a boundary pixel whose image value differs from the guidance's there
+    by more than this (mean over the channels) is no boundary condition (its edges into
+    the region are dropped, a natural condition there): only the boundary that agrees with
+    the content pulls it (None: all of it). Returns (H, W, C) float32: ``image`` outside
+    the region."""
     img = _as_image(image, "image")
     gui = _as_image(guidance, "guidance")
     region = np.asarray(region, dtype=bool)
@@ -144,6 +149,10 @@ def poisson_blend(image: np.ndarray, region: np.ndarray, guidance: np.ndarray, *
     gy = gc[1:] - gc[:-1]
     ex = un[:, 1:] | un[:, :-1]
     ey = un[1:] | un[:-1]
+    if agree is not None:
+        off = ~un & (np.abs(np.nan_to_num(img[sy, sx]) - gc).mean(-1) > agree)
+        ex &= ~((off[:, 1:] & un[:, :-1]) | (off[:, :-1] & un[:, 1:]))
+        ey &= ~((off[1:] & un[:-1]) | (off[:-1] & un[1:]))
     res = _solve_grid(vals, un, gx, gy, ex, ey, lam, gc, direct_max)
     crop = out[sy, sx]
     crop[un] = res[un]

@@ -346,3 +346,108 @@ def shade_view(t: ShadeTask) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None
         return None
     G, over = res
     return (t.view.image() * G).astype(np.float32), (G > 1.02).any(-1) & ~over, over
+
+
+# -- the contact shadow --------------------------------------------------------------------
+#
+# Under and beside a parked car the road gets almost no light: the body hides the sky a
+# hand's breadth above it. No proxy an MVS reconstruction gives has that gap (it closes the
+# car down to the road), so the model above cannot see it, and every view shows a black
+# band below the car, outside its mask. Chapter 3 keeps it: it is what the fill copies into
+# the hole and what the other views lend to it. On street16_rec4's v004 the road in the
+# removed region came out at a mean 0.19-0.23 (tone-mapped) against the object-free
+# truth's 0.29-0.34 (docs/benchmarks.md, session 14).
+#
+# The band is found from the images, where the geometry only says where to look: ground
+# (the ground plane, or no cleaned surface at all where the ray meets the ground) within
+# CONTACT_REACH_M of the removed objects' footprint, darker than CONTACT_RATIO of the
+# darkest ground (CONTACT_PERCENTILE) around it, between 2 and 4 reaches away. The
+# reference is the ring's darkest ground, not its typical one, so a shadow the scene casts
+# anyway is never taken for the object's: only what is darker than any shadow there is.
+# Those pixels, in the regions that touch the view's target, join it and are filled with
+# the rest.
+
+#: how far from the removed objects' footprint (on the ground) the contact shadow is sought
+CONTACT_REACH_M = 0.75
+#: a pixel is the objects' contact shadow below this share of the reference (linear light)
+CONTACT_RATIO = 0.45
+#: the reference: this percentile of the ground's luminance 2 to 4 reaches from the objects
+CONTACT_PERCENTILE = 2.0
+#: the removed vertices that make the footprint: at most this high above the ground
+CONTACT_HEIGHT_M = 1.5
+#: the ground off the plane by at most this much still counts as ground, metres
+CONTACT_NEAR_M = 0.2
+#: fewer reference pixels than this: no contact shadow is sought in the view
+CONTACT_MIN_RING = 500
+
+
+@dataclass(frozen=True)
+class ContactTask:
+    """One view's contact-shadow search, for the executor: the view (its image as the
+    later stages read it), its target, the ground plane (n . X = d, unit n pointing up),
+    the cleaned proxy, the removed objects' footprint (K, 2: their low vertices in the
+    ground's basis ``u, v``) and the lengths of the module's constants in scene units."""
+
+    view: mvframe.View
+    mask: np.ndarray | None
+    normal: np.ndarray
+    d: float
+    u: np.ndarray
+    v: np.ndarray
+    cleaned: mvframe.Proxy
+    footprint: np.ndarray
+    reach: float
+    near: float
+
+
+def footprint(removed: mvframe.Proxy, normal: np.ndarray, d: float, u: np.ndarray,
+              v: np.ndarray, height: float) -> np.ndarray:
+    """The removed objects' vertices within ``height`` of the ground plane, in its (u, v)
+    coordinates (K, 2)."""
+    V = removed.vertices
+    low = V[np.abs(V @ normal - d) <= height]
+    return np.stack([low @ u, low @ v], -1)
+
+
+def contact_shadow(t: ContactTask) -> np.ndarray | None:
+    """The pixels (H, W) bool of the view, outside its target, that the module's contact
+    rule gives to the removed objects; None where there are none (or no reference).
+    Only the dark regions that touch the target count: the band beside an object is seen
+    below it, next to its silhouette, and a dark patch elsewhere near a stray removed
+    vertex (an MVS proxy's cleaning drops a few along lund's street) is not its shadow."""
+    from scipy.spatial import cKDTree
+
+    if not len(t.footprint) or t.mask is None or not t.mask.any():
+        return None
+    cam = t.view.camera
+    h, w = cam.height, cam.width
+    origin, dirs = cam.rays()
+    s = (t.d - origin @ t.normal) / np.where(np.abs(dirs @ t.normal) > 1e-9,
+                                            dirs @ t.normal, np.nan)
+    hits = np.isfinite(s) & (s > 0)
+    X, _, ok = _view_points(t.cleaned, cam)
+    ground = hits & (~ok | (np.abs(X @ t.normal - t.d) < t.near)) & ~t.mask
+    if not ground.any():
+        return None
+    rows, cols = np.nonzero(ground)
+    G = origin + s[rows, cols, None] * dirs[rows, cols]
+    dist = cKDTree(t.footprint).query(np.stack([G @ t.u, G @ t.v], -1),
+                                      distance_upper_bound=4 * t.reach)[0]
+    lum = t.view.image() @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    lum = cv2.GaussianBlur(lum.astype(np.float32), (0, 0), 2.0)[rows, cols]
+    ring = ok[rows, cols] & (dist > 2 * t.reach) & np.isfinite(dist)
+    if ring.sum() < CONTACT_MIN_RING:
+        return None
+    ref = np.percentile(lum[ring], CONTACT_PERCENTILE)
+    dark = (dist < t.reach) & (lum < CONTACT_RATIO * ref)
+    if not dark.any():
+        return None
+    out = np.zeros((h, w), np.uint8)
+    out[rows[dark], cols[dark]] = 1
+    n, labels = cv2.connectedComponents(out, connectivity=8)
+    touching = cv2.dilate(t.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[touching & (out > 0)])] = True
+    keep[0] = False
+    out = keep[labels]
+    return out if out.any() else None
