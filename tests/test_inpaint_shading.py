@@ -10,6 +10,7 @@ from conftest import run_cli, tree_hash
 from mvframe import Camera, Proxy, RunContext, Scene, Sun
 from mvframe.core.example import box_mesh
 from mvframe_inpaint_planes import shading
+from mvframe_inpaint_planes.planes import Plane
 from mvframe_inpaint_planes.proxyfill import kept_faces, submesh
 from mvframe_inpaint_planes.selection import layer_masks
 
@@ -167,31 +168,48 @@ def test_inpaint_shadows_remove(tmp_path):
     assert res.metadata["inpaint"]["shadow_views"] == len(changed)
 
 
-def _band(scene, vid, cleaned, contact):
-    """Where view ``vid`` sees the ground within ``contact`` of the box (H, W) bool."""
+#: the ground plane of _lit_scene, z = 0
+GROUND = Plane(np.array([0.0, 0.0, 1.0]), 0.0, np.zeros((0, 3)), u=np.array([1.0, 0, 0]),
+               v=np.array([0.0, 1, 0]), origin=np.zeros(3), is_ground=True)
+
+
+def _seen(scene, vid, cleaned):
+    """The cleaned-proxy point each pixel of view ``vid`` sees (H, W, 3), far where none."""
     cam = scene.view(vid).camera
     o, d = cam.rays()
     X = o + d.reshape(-1, 3) * cleaned.intersect(o, d.reshape(-1, 3)).t[:, None]
-    X = np.nan_to_num(X, posinf=1e9, neginf=-1e9).reshape(H, W, 3)
+    return np.nan_to_num(X, posinf=1e9, neginf=-1e9).reshape(H, W, 3)
+
+
+def _band(scene, vid, cleaned, contact):
+    """Where view ``vid`` sees the ground within ``contact`` of the box (H, W) bool."""
+    X = _seen(scene, vid, cleaned)
     gap = np.hypot(np.clip(X[..., 0], 0, 1) - X[..., 0], np.clip(X[..., 1], 0, 1) - X[..., 1])
     return (np.abs(X[..., 2]) < 1e-3) & (gap > 0) & (gap < contact)
 
 
-def test_contact_shadow_finds_the_band_beside_the_box_and_no_other_shadow(tmp_path):
-    scene, sun, k, box = _lit_scene(tmp_path, contact=0.5)
-    ctx = RunContext(cache_dir=tmp_path / "cache")
+def _contact_scene(tmp_path):
+    """_lit_scene with a dark band 0.5 m wide around the box: the scene, its masks, the
+    cleaned proxy and the removed box's footprint."""
+    scene, _, _, _ = _lit_scene(tmp_path, contact=0.5)
     masks = layer_masks(scene, "remove")
-    keep = kept_faces(scene, masks, ctx)
+    keep = kept_faces(scene, masks, RunContext(cache_dir=tmp_path / "cache"))
     cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
-    n, u, v = np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
-    fp = shading.footprint(removed, n, 0.0, u, v, shading.CONTACT_HEIGHT_M)
+    return scene, masks, cleaned, shading.footprint(removed, GROUND, shading.CONTACT_HEIGHT_M)
+
+
+def _contact(view, mask, cleaned, fp):
+    return shading.contact_shadow(shading.ContactTask(
+        view, mask, GROUND, cleaned, fp, shading.CONTACT_REACH_M, shading.CONTACT_NEAR_M))
+
+
+def test_contact_shadow_finds_the_band_beside_the_box_and_no_other_shadow(tmp_path):
+    scene, masks, cleaned, fp = _contact_scene(tmp_path)
     assert len(fp) and fp.min() > -0.01 and fp.max() < 1.01
     found = 0
     for view in scene.views:
         m = masks[view.id]
-        dark = shading.contact_shadow(shading.ContactTask(
-            view, m, n, 0.0, u, v, cleaned, fp, shading.CONTACT_REACH_M,
-            shading.CONTACT_NEAR_M))
+        dark = _contact(view, m, cleaned, fp)
         band = _band(scene, view.id, cleaned, 0.5) & ~m
         if dark is None:
             assert band.sum() < 20
@@ -214,39 +232,24 @@ def test_contact_shadow_takes_only_dark_ground_that_touches_the_target(tmp_path)
     is not the box's shadow. Joined to the mask, it is taken."""
     from types import SimpleNamespace
 
-    scene, sun, k, box = _lit_scene(tmp_path, contact=0.5)
-    ctx = RunContext(cache_dir=tmp_path / "cache")
-    masks = layer_masks(scene, "remove")
-    keep = kept_faces(scene, masks, ctx)
-    cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
-    n, u, v = np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
-    fp = shading.footprint(removed, n, 0.0, u, v, shading.CONTACT_HEIGHT_M)
+    scene, masks, cleaned, fp = _contact_scene(tmp_path)
     view = scene.view("v1")
-    cam = view.camera
-    o, d = cam.rays()
-    X = o + d.reshape(-1, 3) * cleaned.intersect(o, d.reshape(-1, 3)).t[:, None]
-    X = np.nan_to_num(X, posinf=1e9, neginf=-1e9).reshape(H, W, 3)
+    X = _seen(scene, "v1", cleaned)
     patch = (np.hypot(X[..., 0] - 4.0, X[..., 1] + 1.0) < 0.6) & (np.abs(X[..., 2]) < 1e-3)
     assert patch.sum() > 20
     img = view.image().copy()
     img[patch] *= 0.02
-    dark_view = SimpleNamespace(camera=cam, image=lambda: img)
+    dark_view = SimpleNamespace(camera=view.camera, image=lambda: img)
     stray = np.concatenate([fp, [[4.0, -1.0]]])
-
-    def taken(mask):
-        return shading.contact_shadow(shading.ContactTask(
-            dark_view, mask, n, 0.0, u, v, cleaned, stray, shading.CONTACT_REACH_M,
-            shading.CONTACT_NEAR_M))
-
     m = masks["v1"]
-    alone = taken(m)
+    alone = _contact(dark_view, m, cleaned, stray)
     assert alone is not None and alone[_band(scene, "v1", cleaned, 0.5)].any()
     assert not alone[patch].any()
     # a target that reaches the patch (a selection drawn over it): now it is taken
     rows, cols = np.nonzero(patch)
     joined = m.copy()
     joined[rows.min():rows.max() + 1, cols.min() - 2:cols.min() + 6] = True
-    with_patch = taken(joined)
+    with_patch = _contact(dark_view, joined, cleaned, stray)
     assert with_patch[patch & ~joined].mean() > 0.75
 
 

@@ -137,12 +137,12 @@ class Inpaint(mvframe.Editor):
         near = settings.alpha
         lines, same = lines_and_bends(planes, near=near)
         keep = kept_faces(scene, masks, ctx, rule=params.cleaning)
-        cleaned = submesh(scene.proxy, keep)
-        shaded = self._shading(scene, out, params, masks, cleaned, keep, units, ctx)
-        contact = self._contact(scene, out, params, masks, planes, keep, cleaned, shaded,
+        cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
+        shaded = self._shading(scene, out, params, masks, cleaned, removed, units, ctx)
+        contact = self._contact(scene, out, params, masks, planes, cleaned, removed, shaded,
                                 units, ctx)
         for vid, dark in (*shaded.fill.items(), *contact.items()):
-            # too dark to brighten: filled with the rest
+            # too dark to brighten, or the objects' contact shadow: filled with the rest
             masks[vid] = dark if masks.get(vid) is None else masks[vid] | dark
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
@@ -222,14 +222,14 @@ class Inpaint(mvframe.Editor):
             m = selection.layer_masks(scene, params.layer)
         return {vid: selection.dilate(mask, params.dilate) for vid, mask in m.items()}
 
-    def _shading(self, scene, out, params: InpaintParams, masks, cleaned, keep, units,
+    def _shading(self, scene, out, params: InpaintParams, masks, cleaned, removed, units,
                  ctx) -> _Shaded:
         """Undo the removed objects' cast shadows and sky occlusion in every view
         (shading.py): the corrected images go to ``out`` (the later stages read them
         there), with a ``shadow_removed`` mask layer of what changed; the masks are not
         touched (the pixels to add to them are returned)."""
         sun = scene.lighting.sun
-        if params.shadows != "remove" or sun is None or keep.all():
+        if params.shadows != "remove" or sun is None or not len(removed.faces):
             return _Shaded(set(), None)
         d = np.asarray(sun.direction, float)
         offset = units(shading.OFFSET_M)
@@ -241,7 +241,7 @@ class Inpaint(mvframe.Editor):
         ctx.logger.info("inpaint: sun-to-sky ratio %s, surfaces-to-sky %.3f",
                         np.round(k, 2).tolist(), bounce)
         light = shading.Correction(sun=d, k=k, cleaned=cleaned,
-                                 removed=submesh(scene.proxy, ~keep), offset=offset,
+                                 removed=removed, offset=offset,
                                  reach=units(shading.AO_REACH_M), bounce=bounce)
         done = _Shaded(set(), k)
         vids = [v.id for v in scene.views]
@@ -262,21 +262,19 @@ class Inpaint(mvframe.Editor):
         return done
 
     def _contact(self, scene, out, params: InpaintParams, masks, planes: list[Plane],
-                 keep, cleaned, shaded: _Shaded, units, ctx) -> dict[str, np.ndarray]:
+                 cleaned, removed, shaded: _Shaded, units, ctx) -> dict[str, np.ndarray]:
         """Each view's contact shadow of the removed objects (shading.contact_shadow), on
         the images as the shading stage left them: pixels to add to the targets."""
         ground = next((p for p in planes if p.is_ground), None)
-        if params.shadows == "keep" or ground is None or keep.all():
+        if params.shadows == "keep" or ground is None or not len(removed.faces):
             return {}
-        fp = shading.footprint(submesh(scene.proxy, ~keep), ground.normal, ground.d,
-                               ground.u, ground.v, units(shading.CONTACT_HEIGHT_M))
+        fp = shading.footprint(removed, ground, units(shading.CONTACT_HEIGHT_M))
         if not len(fp):
             return {}
-        vids = [v.id for v in scene.views]
+        vids = [v.id for v in scene.views if masks.get(v.id) is not None]
         tasks = [shading.ContactTask(
-            out.view(v) if v in shaded.vids else scene.view(v), masks.get(v), ground.normal,
-            ground.d, ground.u, ground.v, cleaned, fp, units(shading.CONTACT_REACH_M),
-            units(shading.CONTACT_NEAR_M)) for v in vids]
+            out.view(v) if v in shaded.vids else scene.view(v), masks[v], ground, cleaned,
+            fp, units(shading.CONTACT_REACH_M), units(shading.CONTACT_NEAR_M)) for v in vids]
         res = ctx.map(shading.contact_shadow, tasks, label="inpaint contact shadows")
         return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
 

@@ -38,6 +38,8 @@ import numpy as np
 
 import mvframe
 
+from .planes import Plane
+
 #: how far from the removed geometry the sky occlusion is recomputed, metres
 AO_REACH_M = 2.5
 #: the sky occlusion is sampled every AO_STRIDE pixels, then interpolated
@@ -176,7 +178,7 @@ def bounce_ratio(scene: mvframe.Scene, samples: list[ViewSample]) -> float:
     geo, sky = [], []
     for smp in samples:
         _, d = smp.view.camera.rays()
-        lum = smp.image @ np.array([0.2126, 0.7152, 0.0722])
+        lum = mvframe.imageio.luminance(smp.image)
         above = (d.reshape(smp.ok.shape + (3,)) @ up) > 0.05
         geo.append(lum[smp.ok]), sky.append(lum[~smp.ok & above])
     g, k = np.concatenate(geo), np.concatenate(sky)
@@ -351,12 +353,12 @@ def shade_view(t: ShadeTask) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None
 # -- the contact shadow --------------------------------------------------------------------
 #
 # Under and beside a parked car the road gets almost no light: the body hides the sky a
-# hand's breadth above it. No proxy an MVS reconstruction gives has that gap (it closes the
-# car down to the road), so the model above cannot see it, and every view shows a black
-# band below the car, outside its mask. Chapter 3 keeps it: it is what the fill copies into
-# the hole and what the other views lend to it. On street16_rec4's v004 the road in the
-# removed region came out at a mean 0.19-0.23 (tone-mapped) against the object-free
-# truth's 0.29-0.34 (docs/benchmarks.md, session 14).
+# hand's breadth above it. Every view shows a black band below the car, outside its mask;
+# chapter 3 keeps it, and it is what the fill copies into the hole and what the other
+# views lend to it. An MVS proxy has the car's shape too poorly for the model above to
+# see it: on street16_rec4's v004, within 0.3 m of the cars, the road is 0.54 times as
+# bright in the input as in the object-free truth, and the model on the reconstructed
+# proxy predicts 0.92 (docs/inpaint.md).
 #
 # The band is found from the images, where the geometry only says where to look: ground
 # (the ground plane, or no cleaned surface at all where the ray meets the ground) within
@@ -384,29 +386,25 @@ CONTACT_MIN_RING = 500
 @dataclass(frozen=True)
 class ContactTask:
     """One view's contact-shadow search, for the executor: the view (its image as the
-    later stages read it), its target, the ground plane (n . X = d, unit n pointing up),
-    the cleaned proxy, the removed objects' footprint (K, 2: their low vertices in the
-    ground's basis ``u, v``) and the lengths of the module's constants in scene units."""
+    later stages read it), its target, the ground plane, the cleaned proxy, the removed
+    objects' footprint (:func:`footprint`) and the lengths of the module's constants in
+    scene units."""
 
     view: mvframe.View
     mask: np.ndarray | None
-    normal: np.ndarray
-    d: float
-    u: np.ndarray
-    v: np.ndarray
+    ground: Plane
     cleaned: mvframe.Proxy
     footprint: np.ndarray
     reach: float
     near: float
 
 
-def footprint(removed: mvframe.Proxy, normal: np.ndarray, d: float, u: np.ndarray,
-              v: np.ndarray, height: float) -> np.ndarray:
+def footprint(removed: mvframe.Proxy, ground: Plane, height: float) -> np.ndarray:
     """The removed objects' vertices within ``height`` of the ground plane, in its (u, v)
     coordinates (K, 2)."""
     V = removed.vertices
-    low = V[np.abs(V @ normal - d) <= height]
-    return np.stack([low @ u, low @ v], -1)
+    low = V[np.abs(ground.distance(V)) <= height]
+    return np.stack([low @ ground.u, low @ ground.v], -1)
 
 
 def contact_shadow(t: ContactTask) -> np.ndarray | None:
@@ -419,22 +417,22 @@ def contact_shadow(t: ContactTask) -> np.ndarray | None:
 
     if not len(t.footprint) or t.mask is None or not t.mask.any():
         return None
-    cam = t.view.camera
+    cam, g = t.view.camera, t.ground
     h, w = cam.height, cam.width
     origin, dirs = cam.rays()
-    s = (t.d - origin @ t.normal) / np.where(np.abs(dirs @ t.normal) > 1e-9,
-                                            dirs @ t.normal, np.nan)
-    hits = np.isfinite(s) & (s > 0)
-    X, _, ok = _view_points(t.cleaned, cam)
-    ground = hits & (~ok | (np.abs(X @ t.normal - t.d) < t.near)) & ~t.mask
+    s = g.intersect_rays(origin, dirs)  # inf where the ray misses the ground
+    depth = t.cleaned.render_depth(cam)
+    ok = np.isfinite(depth)
+    uv = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
+    X = cam.unproject(uv, np.where(ok, depth, 1.0))
+    ground = np.isfinite(s) & (~ok | (np.abs(g.distance(X)) < t.near)) & ~t.mask
     if not ground.any():
         return None
     rows, cols = np.nonzero(ground)
     G = origin + s[rows, cols, None] * dirs[rows, cols]
-    dist = cKDTree(t.footprint).query(np.stack([G @ t.u, G @ t.v], -1),
+    dist = cKDTree(t.footprint).query(np.stack([G @ g.u, G @ g.v], -1),
                                       distance_upper_bound=4 * t.reach)[0]
-    lum = t.view.image() @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    lum = cv2.GaussianBlur(lum.astype(np.float32), (0, 0), 2.0)[rows, cols]
+    lum = cv2.GaussianBlur(mvframe.imageio.luminance(t.view.image()), (0, 0), 2.0)[rows, cols]
     ring = ok[rows, cols] & (dist > 2 * t.reach) & np.isfinite(dist)
     if ring.sum() < CONTACT_MIN_RING:
         return None
