@@ -127,3 +127,22 @@ def box_room_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench-room") / "room"
     make_box_room(out, views=3, width=64, height=48)
     return out
+
+
+def test_seeds_option_reports_the_mean_of_the_runs(street, tmp_path):
+    """--seeds N runs ours with the run's seed and the next ones: each run's figures are in
+    ``planes_per_seed``, the entry is their mean, with the lowest and highest PSNR."""
+    out = tmp_path / "s.json"
+    p = run_cli("-q", "--threads", "2", "--seed", "3", "bench", "inpaint", "--scene", street,
+                "--proxy", "true", "--methods", "planes,telea", "--seeds", "2", "--json", out)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(out.read_text())
+    runs = doc["planes_per_seed"]
+    assert [r["seed"] for r in runs] == [3, 4]
+    ours = doc["results"]["planes"]
+    for key in ("psnr", "ssim", "l1", "consistency", "seconds_per_view"):
+        assert ours[key] == pytest.approx(np.mean([r[key] for r in runs]))
+    assert ours["psnr_min"] == min(r["psnr"] for r in runs)
+    assert ours["psnr_max"] == max(r["psnr"] for r in runs)
+    assert ours["peak_memory_mb"] == max(r["peak_memory_mb"] for r in runs)
+    assert "psnr_min" not in doc["results"]["telea"]

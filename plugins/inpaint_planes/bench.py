@@ -22,6 +22,10 @@ from .reproject import Source, cleaned_depth, reproject_fill
 from .selection import dilate, layer_masks
 
 
+#: the methods ``--methods`` may name: ours and the three baselines
+METHODS = ("planes", "telea", "patchmatch_per_view", "reprojection_only")
+
+
 class InpaintBenchParams(mvframe.Params):
     layer: str = Field("removable", description="mask layer of the objects to remove")
     dilate: int = Field(3, ge=0, description="mask dilation in pixels (all methods)")
@@ -37,6 +41,8 @@ class InpaintBenchParams(mvframe.Params):
     cleaning: Cleaning = Field(
         "vote", description="the editor's --cleaning, for `planes` and for the cleaned "
         "proxy `reprojection_only` fills through")
+    seeds: int = Field(1, ge=1, description="run `planes` with this many seeds (the run's "
+                       "--seed and the next ones) and report the mean of their figures")
 
 
 def _true_background(gt: Path) -> mvframe.Proxy:
@@ -212,47 +218,67 @@ class InpaintBenchmark(mvframe.Benchmark):
         metres = scene.metric_scale or 1.0
         n = len(scene)
         methods = [m.strip() for m in params.methods.split(",") if m.strip()]
-        results: dict[str, dict[str, float]] = {}
         for method in methods:
-            depth_err = None
+            if method not in METHODS:
+                raise mvframe.InputError(f"--methods: unknown method {method!r}")
+
+        def score(images: dict[str, np.ndarray]) -> dict[str, float]:
+            rows = [mvframe.metrics.image_metrics(images[k], truth_img[k], masks[k])
+                    for k in ids]
+            r = {key: float(np.nanmean([row[key] for row in rows]))
+                 for key in ("psnr", "ssim", "l1")}
+            r["consistency"] = consistency(images, masks, scene, truth)
+            return r
+
+        results: dict[str, dict[str, float]] = {}
+        per_seed: list[dict[str, float]] = []
+        for method in methods:
             if method == "planes":
-                ip = InpaintParams(layer=params.layer, dilate=params.dilate,
-                                   shadows=params.shadows, cleaning=params.cleaning)
-
-                def run_planes(ip=ip):
-                    return Inpaint().apply(scene, ip, ctx)
-
-                out, secs, peak = mvframe.measure(run_planes)
-                images = {k: out.view(k).image() for k in ids}
-                depth_err = depth_error(out.proxy, truth, scene, masks, metres)
-                split = _by_layer(out, ids, masks, images, truth_img)
-            elif method == "telea":
+                runs = []
+                for seed in range(ctx.seed, ctx.seed + params.seeds):
+                    ip = InpaintParams(layer=params.layer, dilate=params.dilate,
+                                       shadows=params.shadows, cleaning=params.cleaning,
+                                       seed=seed)
+                    out, secs, peak = mvframe.measure(
+                        lambda ip=ip: Inpaint().apply(scene, ip, ctx))
+                    images = {k: out.view(k).image() for k in ids}
+                    r = score(images)
+                    r.update(_by_layer(out, ids, masks, images, truth_img))
+                    r["depth_error_m"], r["depth_coverage"] = depth_error(
+                        out.proxy, truth, scene, masks, metres)
+                    r["seconds_per_view"] = secs / max(1, n)
+                    r["peak_memory_mb"] = peak
+                    runs.append(r)
+                    per_seed.append({"seed": seed, **r})
+                    del out, images
+                r = {k: float(np.mean([x[k] for x in runs])) for k in runs[0]}
+                r["peak_memory_mb"] = max(x["peak_memory_mb"] for x in runs)
+                if len(runs) > 1:
+                    r["psnr_min"] = min(x["psnr"] for x in runs)
+                    r["psnr_max"] = max(x["psnr"] for x in runs)
+                results[method] = r
+                continue
+            depth_err = None
+            if method == "telea":
                 images, secs, peak = mvframe.measure(
                     lambda: {k: _telea(scene.view(k).image(), masks[k]) for k in ids})
             elif method == "patchmatch_per_view":
                 images, secs, peak = mvframe.measure(
                     lambda: {k: _patchmatch(scene.view(k).image(), masks[k], ctx.seed)
                              for k in ids})
-            elif method == "reprojection_only":
+            else:  # reprojection_only
                 def run_reproj():
                     cleaned = clean_proxy(scene, masks, ctx, rule=params.cleaning)
                     return _reprojection_only(scene, masks, cleaned, ctx), cleaned
 
                 (images, cleaned), secs, peak = mvframe.measure(run_reproj)
                 depth_err = depth_error(cleaned, truth, scene, masks, metres)
-            else:
-                raise mvframe.InputError(f"--methods: unknown method {method!r}")
-            rows = [mvframe.metrics.image_metrics(images[k], truth_img[k], masks[k])
-                    for k in ids]
-            r = {key: float(np.nanmean([row[key] for row in rows]))
-                 for key in ("psnr", "ssim", "l1")}
-            r["consistency"] = consistency(images, masks, scene, truth)
-            if method == "planes":
-                r.update(split)
+            r = score(images)
             if depth_err is not None:
                 r["depth_error_m"], r["depth_coverage"] = depth_err
-            per = n if method in ("planes", "reprojection_only") else len(ids)
+            per = n if method == "reprojection_only" else len(ids)
             r["seconds_per_view"] = secs / max(1, per)
             r["peak_memory_mb"] = peak
             results[method] = r
-        return {"scene": str(scene_path), "ours": "planes", "results": results}
+        extra = {"planes_per_seed": per_seed} if params.seeds > 1 else {}
+        return {"scene": str(scene_path), "ours": "planes", "results": results, **extra}
