@@ -33,8 +33,7 @@ class InpaintBenchParams(mvframe.Params):
         "scene", description="geometry the methods use: the scene's (reconstructed) proxy, "
         "or the true mesh (for diagnosis only)")
     views: int = Field(0, ge=0, description="evaluate only the first N views (0: all)")
-    methods: str = Field("planes,telea,patchmatch_per_view,reprojection_only",
-                         description="methods to run, comma-separated")
+    methods: str = Field(",".join(METHODS), description="methods to run, comma-separated")
     shadows: Literal["keep", "contact", "remove"] = Field(
         "contact", description="the editor's --shadows for `planes` (the baselines keep "
         "them)")

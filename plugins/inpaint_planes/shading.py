@@ -400,11 +400,10 @@ class ContactTask:
 
 
 def footprint(removed: mvframe.Proxy, ground: Plane, height: float) -> np.ndarray:
-    """The removed objects' vertices within ``height`` of the ground plane, in its (u, v)
-    coordinates (K, 2)."""
+    """The removed objects' vertices within ``height`` of the ground plane, in its plane
+    coordinates (K, 2) (:meth:`Plane.to_plane_coords`)."""
     V = removed.vertices
-    low = V[np.abs(ground.distance(V)) <= height]
-    return np.stack([low @ ground.u, low @ ground.v], -1)
+    return ground.to_plane_coords(V[np.abs(ground.distance(V)) <= height])
 
 
 def contact_shadow(t: ContactTask) -> np.ndarray | None:
@@ -430,7 +429,7 @@ def contact_shadow(t: ContactTask) -> np.ndarray | None:
         return None
     rows, cols = np.nonzero(ground)
     G = origin + s[rows, cols, None] * dirs[rows, cols]
-    dist = cKDTree(t.footprint).query(np.stack([G @ g.u, G @ g.v], -1),
+    dist = cKDTree(t.footprint).query(g.to_plane_coords(G),
                                       distance_upper_bound=4 * t.reach)[0]
     lum = cv2.GaussianBlur(mvframe.imageio.luminance(t.view.image()), (0, 0), 2.0)[rows, cols]
     ring = ok[rows, cols] & (dist > 2 * t.reach) & np.isfinite(dist)
