@@ -134,3 +134,56 @@ def test_ground_added_where_the_proxy_has_none(room, tmp_path):
     # with the floor there, it is RANSAC's (the same test as above, and no second one)
     full = pl.estimate_planes(s, samples=30000, max_planes=8, seed=1)
     assert sum(q.normal @ [0, 0, 1] > 0.5 for q in full) == 1
+
+
+def test_ground_fit_is_robust_and_refuses_a_wall():
+    """fit_ground: a rough road leaning 4 degrees from up (noise of 10 cm, a quarter of the
+    points on a facade and a car) is recovered; a wall is not taken for a ground."""
+    rng = np.random.default_rng(3)
+    up = np.array([0.0, 0.0, 1.0])
+    lean = np.radians(4.0)
+    n_true = np.array([0.0, -np.sin(lean), np.cos(lean)])
+    xy = rng.uniform(-20, 20, (3000, 2))
+    road = np.c_[xy, (xy[:, 1] * np.sin(lean) + 0.5) / np.cos(lean)
+                 + rng.normal(0, 0.1, 3000)]
+    wall = np.c_[rng.uniform(-20, 20, 700), np.full(700, 8.0), rng.uniform(0, 10, 700)]
+    car = rng.uniform([-2, -1, 0.5], [2, 1, 2.0], (300, 3))
+    n, d = pl.fit_ground(np.concatenate([road, wall, car]), up)
+    assert np.degrees(np.arccos(n @ n_true)) < 0.5
+    assert d == pytest.approx(0.5, abs=0.03)  # n_true . X on the road
+    assert pl.fit_ground(wall, up) is None
+
+
+def test_unseen_ground_follows_the_surface_under_the_cameras(tmp_path):
+    """Where RANSAC finds no ground but the cameras see surface below them, the ground is
+    fitted to it: a street falling 5 degrees along the capture, walked down at eye
+    height with the cameras' up vertical, gets a ground leaning 5 degrees, not the plane
+    along up at the proxy's lowest surface (lund's was a metre above the car's foot)."""
+    from mvframe import Camera, Proxy
+
+    fall = np.radians(5.0)
+    a = np.linspace(-20, 20, 41)
+    xx, yy = np.meshgrid(a, a)
+    V = np.stack([xx, yy, -np.tan(fall) * xx], -1).reshape(-1, 3)
+    i = np.arange(41 * 41).reshape(41, 41)
+    F = np.concatenate([np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:]], -1).reshape(-1, 3),
+                        np.stack([i[:-1, :-1], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 3)])
+    cams = []
+    for k in range(8):
+        x = -8.0 + 2.0 * k
+        eye = np.array([x, 0.4 * (k % 2), -np.tan(fall) * x + 1.6])
+        cams.append(Camera.look_at(f"v{k}", eye, eye + [4.0, 0.0, -1.5], (0, 0, 1), 64, 48,
+                                   fov_x_degrees=70.0))
+    staging = tmp_path / "s.staging"
+    scene = Scene.new(staging, cams, [staging / "x.png"] * len(cams), up=(0, 0, 1))
+    for c in cams:
+        scene.set_image(c.id, np.full((48, 64, 3), 0.5, np.float32), "srgb16")
+    scene.set_proxy(Proxy(V, F))
+    scene.save(tmp_path / "s")
+    scene = Scene.load(tmp_path / "s")
+    pts = V[::7]
+    g = pl.unseen_ground(pts, np.array([0.0, 0.0, 1.0]), 0.02, scene)
+    n_true = np.array([np.sin(fall), 0.0, np.cos(fall)])
+    assert np.degrees(np.arccos(g.normal @ n_true)) < 0.2
+    feet = np.array([c.center for c in cams]) - [0, 0, 1.6]
+    np.testing.assert_allclose(feet @ g.normal - g.d, 0.0, atol=0.02)

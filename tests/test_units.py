@@ -57,6 +57,10 @@ def test_camera_height_gives_the_scale_of_an_unscaled_capture(tmp_path):
     np.testing.assert_allclose(u.metres_per_unit, units.EYE_HEIGHT_M / 0.4, rtol=0.02)
     # the thesis' 30 cm in that unit
     np.testing.assert_allclose(u(0.30), 0.30 * 0.4 / units.EYE_HEIGHT_M, rtol=0.02)
+    # what the height is measured on: the ground, seen ahead of every camera
+    g = units.seen_ground(s)
+    assert g.height == units.camera_height(s)
+    assert len(g.points) > 100 and np.abs(g.points[:, 2]).max() < 1e-3
 
 
 def test_no_ground_in_view_falls_back_to_the_extent(tmp_path):
@@ -64,4 +68,5 @@ def test_no_ground_in_view_falls_back_to_the_extent(tmp_path):
     s = _scene(tmp_path, Proxy(V, F), height=0.4, look_up=True)
     u = units.scene_units(s)
     assert u.source == "extent"
+    assert units.seen_ground(s) is None
     np.testing.assert_allclose(u.metres_per_unit, 30.0 / s.extent())

@@ -46,29 +46,50 @@ class Units:
         return metres / self.metres_per_unit
 
 
-#: camera heights already measured, per proxy object and set of cameras
-_HEIGHTS: weakref.WeakKeyDictionary[Proxy, dict[tuple, float | None]] = \
+#: the most ground samples kept per view (every k-th of its ground band's pixels)
+GROUND_SAMPLES_PER_VIEW = 2000
+
+
+@dataclass(frozen=True)
+class Ground:
+    """What the cameras see at the bottom of their views (:data:`GROUND_BAND`): the
+    median ``height`` of the cameras above it along ``scene.up`` and ``points`` on it
+    (N, 3), at most :data:`GROUND_SAMPLES_PER_VIEW` a view, in scene units."""
+
+    height: float
+    points: np.ndarray
+
+
+#: grounds already measured, per proxy object and set of cameras
+_GROUNDS: weakref.WeakKeyDictionary[Proxy, dict[tuple, Ground | None]] = \
     weakref.WeakKeyDictionary()
 
 
 def camera_height(scene: Scene) -> float | None:
     """Median height of the cameras above the proxy surface seen at the bottom of their
     views, along ``scene.up``, in scene units; None when fewer than a third of the views
-    (and fewer than 3) see surface below themselves there. Remembered per proxy and
-    cameras (every view of a relit scene asks)."""
+    (and fewer than 3) see surface below themselves there."""
+    ground = seen_ground(scene)
+    return None if ground is None else ground.height
+
+
+def seen_ground(scene: Scene) -> Ground | None:
+    """The proxy surface the cameras see at the bottom of their views and their height
+    above it (:class:`Ground`); None where :func:`camera_height` is. Remembered per proxy
+    and cameras (every view of a relit scene asks)."""
     if not scene.has_proxy:
         return None
     up = np.array(scene.up, float)
     up = up / np.linalg.norm(up)
     key = (tuple(up.round(9)), tuple((v.id, *v.camera.center.round(9)) for v in scene.views))
-    known = _HEIGHTS.setdefault(scene.proxy, {})
+    known = _GROUNDS.setdefault(scene.proxy, {})
     if key not in known:
-        known[key] = _camera_height(scene, up)
+        known[key] = _seen_ground(scene, up)
     return known[key]
 
 
-def _camera_height(scene: Scene, up: np.ndarray) -> float | None:
-    heights = []
+def _seen_ground(scene: Scene, up: np.ndarray) -> Ground | None:
+    heights, points = [], []
     for view in scene.views:
         cam = view.camera.scaled(RENDER_SCALE)
         depth = scene.proxy.render_depth(cam)
@@ -82,9 +103,10 @@ def _camera_height(scene: Scene, up: np.ndarray) -> float | None:
         h = float(np.median(below))
         if h > 0:
             heights.append(h)
+            points.append(X[::-(-len(X) // GROUND_SAMPLES_PER_VIEW)])
     if len(heights) < max(3, len(scene) / 3):
         return None
-    return float(np.median(heights))
+    return Ground(float(np.median(heights)), np.concatenate(points))
 
 
 def scene_units(scene: Scene) -> Units:

@@ -21,7 +21,6 @@ from .proxyfill import Cleaning, clean_proxy
 from .reproject import Source, cleaned_depth, reproject_fill
 from .selection import dilate, layer_masks
 
-
 #: the methods ``--methods`` may name: ours and the three baselines
 METHODS = ("planes", "telea", "patchmatch_per_view", "reprojection_only")
 

@@ -308,32 +308,75 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
 
 #: the share of the proxy's surface samples taken to lie below the unseen ground's level
 GROUND_PERCENTILE = 0.5
+#: the most the ground fitted to the surface under the cameras may lean from their up
+GROUND_FIT_MAX_DEG = 15.0
 
 
 def unseen_ground(points: np.ndarray, up: np.ndarray, threshold: float,
                   scene: mvframe.Scene) -> Plane:
-    """The ground plane where RANSAC found none: normal the median camera up, at the
-    proxy's lowest surface (the :data:`GROUND_PERCENTILE` th percentile of the samples'
-    heights), where the facades meet the ground. MVS leaves a road without texture
-    unreconstructed (street31_rec: RANSAC's planes were four facades), and without a
-    ground plane the cars' footprints went to the facades' planes and were filled with
-    facade. The lowest surface is not trusted where it lies further below the surface
-    the cameras see at the bottom of their views than the cameras stand above that
-    surface (:func:`mvframe.units.camera_height`): lund's put the ground 38 m below its
-    cameras (far geometry and noise), and the ground is then that surface. Its support is
-    the samples within the RANSAC threshold of it, else the cameras' feet."""
-    h = points @ up
+    """The ground plane where RANSAC found none.
+
+    Where the cameras see surface at the bottom of their views
+    (:func:`mvframe.units.seen_ground`), the ground is the plane fitted to that surface
+    (:func:`fit_ground`): the cameras stand on it. On lund, whose road is too rough for
+    RANSAC's threshold, it leans 3.3 degrees from the cameras' median up and passes
+    0.016 units (16 cm) below the bottom of the car's selection box, where the plane
+    normal to that up lay 0.10 units above it (the cameras descend half a unit along
+    the 11.5 units of the street, measured along their median up).
+
+    Elsewhere (or where that fit leans more than :data:`GROUND_FIT_MAX_DEG`): normal the
+    median camera up, at the proxy's lowest surface (the :data:`GROUND_PERCENTILE` th
+    percentile of the samples' heights), where the facades meet the ground. MVS leaves a
+    road without texture unreconstructed (street31_rec: RANSAC's planes were four facades,
+    and not a third of the views sees surface below), and without a ground plane the
+    cars' footprints went to the facades' planes and were filled with facade. The lowest
+    surface is not trusted where it lies further below the seen surface than the cameras
+    stand above that (far geometry and noise: lund's lay 38 m below its cameras).
+
+    Its support is the samples within the RANSAC threshold of it, else the cameras' feet."""
     cams = np.array([cam.center for cam in scene.cameras])
-    level = float(np.percentile(h, GROUND_PERCENTILE))
-    above = mvframe.units.camera_height(scene)
-    if above is not None:
-        seen = float(np.median(cams @ up)) - above
-        if seen - level > above:
-            level = seen
-    near = points[np.abs(h - level) < threshold]
+    ground = mvframe.units.seen_ground(scene)
+    fitted = None if ground is None else fit_ground(ground.points, up)
+    if fitted is not None:
+        normal, level = fitted
+    else:
+        normal = up.astype(np.float64)
+        level = float(np.percentile(points @ up, GROUND_PERCENTILE))
+        if ground is not None:  # not trusted further below the seen surface than that
+            seen = float(np.median(cams @ up)) - ground.height
+            level = seen if seen - level > ground.height else level
+    near = points[np.abs(points @ normal - level) < threshold]
     if len(near) < 3:
-        near = cams - ((cams @ up) - level)[:, None] * up
-    return Plane(normal=up.astype(np.float64), d=level, points=near)
+        near = cams - ((cams @ normal) - level)[:, None] * normal
+    return Plane(normal=normal, d=level, points=near)
+
+
+def fit_ground(points: np.ndarray, up: np.ndarray, iterations: int = 20
+               ) -> tuple[np.ndarray, float] | None:
+    """The plane (unit normal towards ``up``, d) through the bulk of ``points``:
+    iteratively reweighted least squares for the sum of absolute distances, from the
+    plane along ``up`` at the points' median height; points beyond three robust
+    deviations (1.4826 x the median absolute distance) count for nothing. Deterministic,
+    unlike a RANSAC draw. None when the plane leans more than :data:`GROUND_FIT_MAX_DEG`
+    from ``up`` (the points are not a ground) or fewer than 3 points are given."""
+    if len(points) < 3:
+        return None
+    P = np.asarray(points, np.float64)
+    n, d = up.astype(np.float64), float(np.median(P @ up))
+    for _ in range(iterations):
+        r = np.abs(P @ n - d)
+        s = 1.4826 * float(np.median(r)) + 1e-12
+        w = np.where(r < 3 * s, 1.0 / np.maximum(r, s), 0.0)
+        if np.count_nonzero(w) < 3:
+            break
+        c = w @ P / w.sum()
+        Q = P - c
+        _, vectors = np.linalg.eigh((Q * w[:, None]).T @ Q)
+        n = vectors[:, 0] if vectors[:, 0] @ up >= 0 else -vectors[:, 0]
+        d = float(n @ c)
+    if np.degrees(np.arccos(np.clip(n @ up, -1.0, 1.0))) > GROUND_FIT_MAX_DEG:
+        return None
+    return n, d
 
 
 def image_basis(plane: Plane, camera: mvframe.Camera, uv: np.ndarray) -> tuple[np.ndarray,
