@@ -15,7 +15,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numba
+
 from .errors import InputError
+
+# numba tries TBB first, and finds the libtbb open3d loads (older than numba asks for):
+# every run that reached a parallel kernel after open3d was imported printed a
+# NumbaWarning before numba took OpenMP. OpenMP first, then TBB, then numba's workqueue.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 T = TypeVar("T")
 R = TypeVar("R")
