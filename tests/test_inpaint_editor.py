@@ -118,6 +118,9 @@ def test_the_runs_seed_is_the_editors_default(box_room, tmp_path):
         runs[name] = Scene.load(out)
     seeds = {k: r.metadata["inpaint"]["seed"] for k, r in runs.items()}
     assert seeds == {"run": 3, "editor": 3, "zero": 0}
+    # the plane stage drawn four times (the default --plane-draws), each draw scored
+    scores = runs["run"].metadata["inpaint"]["plane_draw_scores"]
+    assert len(scores) == 4 and all(0 < x < 1 for x in scores)
     same = [np.array_equal(runs["run"].view(v.id).image(), runs["editor"].view(v.id).image())
             for v in runs["run"].views]
     other = [np.array_equal(runs["run"].view(v.id).image(), runs["zero"].view(v.id).image())

@@ -22,7 +22,7 @@ from .errors import InputError
 # numba tries TBB first, and finds the libtbb open3d loads (older than numba asks for):
 # every run that reached a parallel kernel after open3d was imported printed a
 # NumbaWarning before numba took OpenMP. OpenMP first, then TBB, then numba's workqueue.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # type: ignore[attr-defined]
 
 T = TypeVar("T")
 R = TypeVar("R")

@@ -13,7 +13,7 @@ from pydantic import Field, model_validator
 
 import mvframe
 
-from . import clusters, poisson, resampling, selection, shading
+from . import clusters, draws, poisson, resampling, selection, shading
 from .assignment import Line3D, assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
@@ -38,6 +38,10 @@ class InpaintParams(mvframe.Params):
     cluster_size: int = Field(40, ge=2, description="views per camera cluster (3.5)")
     max_planes: int = Field(6, ge=1, le=40, description="planes kept after clustering (few "
                             "planes keep the zones of 3.3.2 few)")
+    plane_draws: int = Field(4, ge=1, le=32, description="times the plane stage (3.3.1) "
+                             "is drawn; the draw whose planes carry the pixels around the "
+                             "selection most consistently into the other views is kept "
+                             "(beyond the thesis, docs/inpaint.md; 1: one draw, as the thesis)")
     levels: int = Field(0, ge=0, le=8, description="cascaded resolution levels (3.4.1.2): "
                         "each target pixel is filled at the level its footprint needs "
                         "(0: as many as a group's footprints span, at most 8; 1: one "
@@ -128,14 +132,10 @@ class Inpaint(mvframe.Editor):
         out = ctx.derive(scene, self.name)
         units = mvframe.units.scene_units(scene)
         ctx.logger.info("inpaint: %.4g metres a unit (%s)", units.metres_per_unit, units.source)
-        planes = estimate_planes(scene, max_planes=params.max_planes, seed=params.seed,
-                                 units=units)
-        if not planes:
-            raise mvframe.InputError("inpaint: no plane found in the proxy (the method needs "
-                                     "man-made planar structure)")
         settings = self._settings(units, params)
         near = settings.alpha
-        lines, same = lines_and_bends(planes, near=near)
+        chosen, scores = self._planes(scene, masks, params, units, near, ctx)
+        planes, lines, same = chosen.planes, chosen.lines, chosen.same
         keep = kept_faces(scene, masks, ctx, rule=params.cleaning)
         cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
         shaded = self._shading(scene, out, params, masks, cleaned, removed, units, ctx)
@@ -151,6 +151,8 @@ class Inpaint(mvframe.Editor):
         stats = {"seed": params.seed, "metres_per_unit": units.metres_per_unit,
                  "units_from": units.source,
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
+                 "plane_draw_scores": None if scores is None else  # inf: nothing scored
+                 [float(x) if np.isfinite(x) else None for x in scores],
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0, "shadow_views": len(shaded.vids),
                  "contact_pixels": int(sum(d.sum() for d in contact.values())),
@@ -277,6 +279,30 @@ class Inpaint(mvframe.Editor):
             fp, units(shading.CONTACT_REACH_M), units(shading.CONTACT_NEAR_M)) for v in vids]
         res = ctx.map(shading.contact_shadow, tasks, label="inpaint contact shadows")
         return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
+
+    def _planes(self, scene: mvframe.Scene, masks: dict[str, np.ndarray],
+                params: InpaintParams, units: mvframe.units.Units, near: float,
+                ctx: mvframe.RunContext) -> tuple[draws.Draw, np.ndarray | None]:
+        """The plane stage (3.3.1) drawn ``plane_draws`` times (seeds ``seed * plane_draws
+        + i``, so the runs of different seeds share no draw) and the draw whose planes
+        carry the source pixels around the selection most consistently between the views
+        (:func:`draws.photo_consistency`), with every draw's score (None for one draw)."""
+        found = []
+        for i in range(params.plane_draws):
+            planes = estimate_planes(scene, max_planes=params.max_planes,
+                                     seed=params.seed * params.plane_draws + i, units=units)
+            if planes:
+                found.append(draws.Draw(planes, *lines_and_bends(planes, near=near)))
+        if not found:
+            raise mvframe.InputError("inpaint: no plane found in the proxy (the method needs "
+                                     "man-made planar structure)")
+        if len(found) == 1:
+            return found[0], None
+        scores = draws.photo_consistency(scene, masks, found, near, ctx)
+        best = int(np.argmin(scores))
+        ctx.logger.info("inpaint: plane draw %d of %d kept (photo-consistency %s)", best + 1,
+                        len(found), ", ".join(f"{x:.4f}" for x in scores))
+        return found[best], scores
 
     def _settings(self, units: mvframe.units.Units, params: InpaintParams) -> Settings:
         return Settings(levels=params.levels, max_size=params.max_size, gamma=params.gamma,
