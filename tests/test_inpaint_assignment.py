@@ -251,3 +251,36 @@ def test_parallel_planes_tie_broken_by_their_own_votes():
     empty = asg.assign_view(planes, [], cam, np.zeros_like(depth), np.zeros(depth.shape, bool),
                             0.05)
     assert (empty.plane == 2).all()
+
+
+def test_a_line_counts_only_where_it_is_seen():
+    """Eq. 3.5 holds where a pixel on a line's image sees the intersection: the corner of
+    two walls (x = 6 and y = 6, with the ground z = 0) is seen above the ground, not below
+    it, where its image runs on through the ground in front of the corner (court32_rec's
+    car footprint went to the walls), and not beyond its vanishing point."""
+    rng = np.random.default_rng(1)
+    ground = pl.Plane(np.array([0, 0, 1.0]), 0.0,
+                      np.column_stack([rng.uniform(-9, 6, (500, 2)), np.zeros(500)]))
+    wall_x = pl.Plane(np.array([-1.0, 0, 0]), -6.0,
+                      np.column_stack([np.full(500, 6.0), rng.uniform(-9, 6, 500),
+                                       rng.uniform(0, 5, 500)]))
+    wall_y = pl.Plane(np.array([0, -1.0, 0]), -6.0,
+                      np.column_stack([rng.uniform(-9, 6, 500), np.full(500, 6.0),
+                                       rng.uniform(0, 5, 500)]))
+    planes = [ground, wall_x, wall_y]
+    pl.orient_bases(planes, np.array([0, 0, 1.0]))
+    corner = asg.Line3D(1, 2, np.array([6.0, 6.0, 0.0]), np.array([0, 0, 1.0]))
+    cam = Camera.look_at("c", [0.0, 0.0, 1.6], [6.0, 6.0, 1.0], [0, 0, 1], 160, 120, 70)
+    above = [6.0, 6.0, 2.5]
+    below = [6.0, 6.0, -1.5]  # under the ground: the ray meets the ground first
+    uv, _ = cam.project(np.array([above, below]))
+    assert cam.in_image(uv).all()
+    np.testing.assert_array_equal(asg.line_seen(cam, corner, uv, planes), [True, False])
+    # the ground's line with a wall, beyond its vanishing point: behind the camera
+    edge = asg.Line3D(0, 2, np.array([0.0, 6.0, 0.0]), np.array([1.0, 0, 0]))
+    back = Camera.look_at("b", [0.0, 0.0, 1.6], [-6.0, 6.0, 1.0], [0, 0, 1], 160, 120, 100)
+    ahead, _ = back.project(np.array([[-3.0, 6.0, 0.0]]))
+    vanish = back.project(np.array([[-1e6, 6.0, 0.0]]))[0][0]
+    beyond = vanish + 3 * (vanish - ahead[0])  # further on along the image of the line
+    seen = asg.line_seen(back, edge, np.array([ahead[0], beyond]), planes)
+    np.testing.assert_array_equal(seen, [True, False])

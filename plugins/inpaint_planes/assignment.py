@@ -209,16 +209,24 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
     e_z = (e_z + 0.5 * (1.0 - own)
            + 0.25 * (1.0 - first_hit_shares(planes, camera, zones, nz)))
 
-    # connected zones: adjacent pixels whose codes differ by exactly one bit (eq. 3.5)
+    # connected zones: adjacent pixels whose codes differ by exactly one bit (eq. 3.5),
+    # constrained only where the line they share is seen there (:func:`line_seen`)
     allowed: dict[tuple[int, int], set[int]] = {}
-    for a, b in ((zones[:, :-1], zones[:, 1:]), (zones[:-1, :], zones[1:, :])):
+    yy, xx = np.indices((h, w)).astype(np.float64)
+    for a, b, py, px in ((zones[:, :-1], zones[:, 1:], yy[:, :-1], xx[:, :-1] + 0.5),
+                         (zones[:-1, :], zones[1:, :], yy[:-1, :] + 0.5, xx[:-1, :])):
         diff = a != b
-        pairs = np.unique(np.stack([np.minimum(a[diff], b[diff]),
-                                    np.maximum(a[diff], b[diff])], 1), axis=0)
-        for zi, zj in pairs:
+        uv = np.stack([px[diff] + 0.5, py[diff] + 0.5], -1)
+        pairs, inverse = np.unique(np.stack([np.minimum(a[diff], b[diff]),
+                                             np.maximum(a[diff], b[diff])], 1), axis=0,
+                                   return_inverse=True)
+        inverse = inverse.ravel()
+        for q, (zi, zj) in enumerate(pairs):
             x = int(codes[zi] ^ codes[zj])
             if x and x & (x - 1) == 0:
                 ln = crossing[x.bit_length() - 1]
+                if line_seen(camera, ln, uv[inverse == q], planes).mean() <= 0.5:
+                    continue
                 allowed[(int(zi), int(zj))] = (
                     {ln.a, ln.b} if same is None
                     else set(np.flatnonzero(same[ln.a] | same[ln.b]).tolist()))
@@ -232,6 +240,38 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
         labels, energy = _soft_labelling(e_z, neighbours)
     plane = np.asarray(labels, dtype=np.int32)[zones]
     return Assignment(plane, zones, np.asarray(labels), energy, crossing)
+
+
+def line_seen(camera: mvframe.Camera, line: Line3D, uv: np.ndarray,
+              planes: list[Plane]) -> np.ndarray:
+    """(N,) bool: whether the pixels uv (N, 2) on the image of ``line`` see it: the point
+    of the 3D line nearest each pixel's ray is in front of the camera and no other plane
+    is met before it on the ray within its support.
+
+    The image of a 3D line is the whole 2D line, but a pixel on it sees the line only
+    there. Beyond the vanishing point the 2D line is the image of the line's points behind
+    the camera (lund's two facade-ground lines, which crossed there and left the ground as
+    the only label of every zone); below the ground, the image of two walls' corner line
+    runs on through the ground in front of the corner (court32_rec: the ground zones on
+    either side were then allowed only the walls, and the parked car's footprint was
+    filled with wall). Eq. 3.5 holds where the intersection is seen."""
+    o = camera.center
+    d = camera.unproject(uv, np.ones(len(uv))) - o
+    e, p = line.direction, line.point
+    w0 = o - p
+    a, b, c = (d * d).sum(1), d @ e, e @ e
+    den = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (b * (e @ w0) - c * (d @ w0)) / np.where(np.abs(den) > 1e-12, den, np.inf)
+    seen = t > 0
+    for k, plane in enumerate(planes):
+        if k in (line.a, line.b) or not seen.any():
+            continue
+        s = plane.intersect_rays(o, d)
+        first = np.flatnonzero(seen & np.isfinite(s) & (s < 0.999 * t))
+        if len(first):
+            seen[first[plane.within_support(o + d[first] * s[first, None])]] = False
+    return seen
 
 
 def _soft_labelling(e_z: np.ndarray, neighbours, sweeps: int = 10):
