@@ -26,6 +26,8 @@ class Plane:
     v: np.ndarray = field(default_factory=lambda: np.zeros(3))
     origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
     is_ground: bool = False
+    #: the support's triangulated hull, for the basis and support it was built from
+    _hull: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def support(self) -> int:
@@ -55,10 +57,15 @@ class Plane:
 
         if len(self.points) < 3:
             return np.zeros(X.shape[:-1], bool)
-        ab = self.to_plane_coords(self.points)
-        try:
-            hull = Delaunay(ab[ConvexHull(ab).vertices])
-        except QhullError:  # collinear support
+        key = (self.origin.tobytes(), self.u.tobytes(), self.v.tobytes(), id(self.points))
+        if self._hull is None or self._hull[0] != key:  # built once per basis and support
+            ab = self.to_plane_coords(self.points)
+            try:
+                self._hull = (key, Delaunay(ab[ConvexHull(ab).vertices]))
+            except QhullError:  # collinear support
+                self._hull = (key, None)
+        hull = self._hull[1]
+        if hull is None:
             return np.zeros(X.shape[:-1], bool)
         q = self.to_plane_coords(X).reshape(-1, 2)
         return (hull.find_simplex(q) >= 0).reshape(X.shape[:-1])
