@@ -149,7 +149,7 @@ def test_ground_fit_is_robust_and_refuses_a_wall():
     wall = np.c_[rng.uniform(-20, 20, 700), np.full(700, 8.0), rng.uniform(0, 10, 700)]
     car = rng.uniform([-2, -1, 0.5], [2, 1, 2.0], (300, 3))
     n, d = pl.fit_ground(np.concatenate([road, wall, car]), up)
-    assert np.degrees(np.arccos(n @ n_true)) < 0.5
+    assert np.degrees(np.arccos(np.clip(n @ n_true, -1.0, 1.0))) < 0.5
     assert d == pytest.approx(0.5, abs=0.03)  # n_true . X on the road
     assert pl.fit_ground(wall, up) is None
 
@@ -184,6 +184,6 @@ def test_unseen_ground_follows_the_surface_under_the_cameras(tmp_path):
     pts = V[::7]
     g = pl.unseen_ground(pts, np.array([0.0, 0.0, 1.0]), 0.02, scene)
     n_true = np.array([np.sin(fall), 0.0, np.cos(fall)])
-    assert np.degrees(np.arccos(g.normal @ n_true)) < 0.2
+    assert np.degrees(np.arccos(np.clip(g.normal @ n_true, -1.0, 1.0))) < 0.2
     feet = np.array([c.center for c in cams]) - [0, 0, 1.6]
     np.testing.assert_allclose(feet @ g.normal - g.d, 0.0, atol=0.02)

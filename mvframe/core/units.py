@@ -17,6 +17,7 @@ box's diagonal.
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 
@@ -103,7 +104,8 @@ def _seen_ground(scene: Scene, up: np.ndarray) -> Ground | None:
         h = float(np.median(below))
         if h > 0:
             heights.append(h)
-            points.append(X[::-(-len(X) // GROUND_SAMPLES_PER_VIEW)])
+            step = math.ceil(len(X) / GROUND_SAMPLES_PER_VIEW)  # at most that many a view
+            points.append(X[::step])
     if len(heights) < max(3, len(scene) / 3):
         return None
     return Ground(float(np.median(heights)), np.concatenate(points))

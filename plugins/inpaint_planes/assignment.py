@@ -225,11 +225,11 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
             x = int(codes[zi] ^ codes[zj])
             if x and x & (x - 1) == 0:
                 ln = crossing[x.bit_length() - 1]
-                if line_seen(camera, ln, uv[inverse == q], planes).mean() <= 0.5:
+                C = ({ln.a, ln.b} if same is None
+                     else set(np.flatnonzero(same[ln.a] | same[ln.b]).tolist()))
+                if line_seen(camera, ln, uv[inverse == q], planes, skip=C).mean() <= 0.5:
                     continue
-                allowed[(int(zi), int(zj))] = (
-                    {ln.a, ln.b} if same is None
-                    else set(np.flatnonzero(same[ln.a] | same[ln.b]).tolist()))
+                allowed[(int(zi), int(zj))] = C
     neighbours: dict[int, list[tuple[int, set[int]]]] = {z: [] for z in range(nz)}
     for (zi, zj), C in allowed.items():
         neighbours[zi].append((zj, C))
@@ -243,10 +243,12 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
 
 
 def line_seen(camera: mvframe.Camera, line: Line3D, uv: np.ndarray,
-              planes: list[Plane]) -> np.ndarray:
+              planes: list[Plane], skip: set[int] | None = None) -> np.ndarray:
     """(N,) bool: whether the pixels uv (N, 2) on the image of ``line`` see it: the point
     of the 3D line nearest each pixel's ray is in front of the camera and no other plane
-    is met before it on the ray within its support.
+    is met before it on the ray within its support. ``skip``: the planes that are the
+    line's own (default: its two; with :func:`lines_and_bends`' ``same``, also those that
+    stand in for them, a bend of the same facade in front of the line).
 
     The image of a 3D line is the whole 2D line, but a pixel on it sees the line only
     there. Beyond the vanishing point the 2D line is the image of the line's points behind
@@ -264,8 +266,9 @@ def line_seen(camera: mvframe.Camera, line: Line3D, uv: np.ndarray,
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (b * (e @ w0) - c * (d @ w0)) / np.where(np.abs(den) > 1e-12, den, np.inf)
     seen = t > 0
+    own = {line.a, line.b} if skip is None else skip | {line.a, line.b}
     for k, plane in enumerate(planes):
-        if k in (line.a, line.b) or not seen.any():
+        if k in own or not seen.any():
             continue
         s = plane.intersect_rays(o, d)
         first = np.flatnonzero(seen & np.isfinite(s) & (s < 0.999 * t))
