@@ -45,7 +45,7 @@ class Settings:
     patch_size: int = 7
     seed: int = 0
     metres_per_unit: float = 1.0  # D_M of eq. 3.8 is in metres
-    texture: bool = False  # each level from its own PatchMatch pyramid, not the coarser fill
+    texture: bool = True  # each level from its own PatchMatch pyramid, not the coarser fill
     alpha: float = 0.3  # off-plane threshold (scene units)
 
 
@@ -254,9 +254,11 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         needed, a_t = target_coverage(grid, views, group.plane)
         hole = in_target & ~sampled & selection.dilate(needed, 2 * settings.patch_size)
         coarser = resample_level(previous, grid) if previous is not None else None
-        # the coarser level's fill as the start: levels agree where they meet, but EM
-        # from a smooth start at one resolution stays smooth (lund's road: blur where the
-        # cobbles should go); --texture runs each level's own pyramid instead
+        # each level its own pyramid from the line-aware start (eq. 3.12): the coarser
+        # level's fill as the start (--no-texture) makes the levels agree where they meet,
+        # but EM from a smooth start at one resolution stays smooth (lund's road: blur where
+        # the cobbles should go) and drifts (court32_rec: the windows behind the car came
+        # out one flat brown; docs/benchmarks.md, session 17)
         init = None if settings.texture else coarser
         source = near_sources(hole, sampled)
         patch = _fitting_patch(source, settings.patch_size)
