@@ -276,6 +276,15 @@ def test_a_line_counts_only_where_it_is_seen():
     uv, _ = cam.project(np.array([above, below]))
     assert cam.in_image(uv).all()
     np.testing.assert_array_equal(asg.line_seen(cam, corner, uv, planes), [True, False])
+    # a bend of the same wall 20 cm before it (lines_and_bends' ``same``) hides the corner
+    # unless it counts as the line's own
+    bend = pl.Plane(np.array([-1.0, 0, 0]), -5.8,
+                    np.column_stack([np.full(200, 5.8), rng.uniform(4, 6, 200),
+                                     rng.uniform(0, 5, 200)]))
+    with_bend = [*planes, bend]
+    pl.orient_bases(with_bend, np.array([0, 0, 1.0]))
+    assert not asg.line_seen(cam, corner, uv[:1], with_bend)[0]
+    assert asg.line_seen(cam, corner, uv[:1], with_bend, skip={1, 2, 3})[0]
     # the ground's line with a wall, beyond its vanishing point: behind the camera
     edge = asg.Line3D(0, 2, np.array([0.0, 6.0, 0.0]), np.array([1.0, 0, 0]))
     back = Camera.look_at("b", [0.0, 0.0, 1.6], [-6.0, 6.0, 1.0], [0, 0, 1], 160, 120, 100)
