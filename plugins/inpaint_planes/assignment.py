@@ -212,6 +212,9 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
     # connected zones: adjacent pixels whose codes differ by exactly one bit (eq. 3.5),
     # constrained only where the line they share is seen there (:func:`line_seen`)
     allowed: dict[tuple[int, int], set[int]] = {}
+    # C(z_i, z_j) of each crossing line: its two planes, and those standing in for them
+    own = [{ln.a, ln.b} if same is None
+           else set(np.flatnonzero(same[ln.a] | same[ln.b]).tolist()) for ln in crossing]
     yy, xx = np.indices((h, w)).astype(np.float64)
     for a, b, py, px in ((zones[:, :-1], zones[:, 1:], yy[:, :-1], xx[:, :-1] + 0.5),
                          (zones[:-1, :], zones[1:, :], yy[:-1, :] + 0.5, xx[:-1, :])):
@@ -224,12 +227,11 @@ def assign_view(planes: list[Plane], lines: list[Line3D], camera: mvframe.Camera
         for q, (zi, zj) in enumerate(pairs):
             x = int(codes[zi] ^ codes[zj])
             if x and x & (x - 1) == 0:
-                ln = crossing[x.bit_length() - 1]
-                C = ({ln.a, ln.b} if same is None
-                     else set(np.flatnonzero(same[ln.a] | same[ln.b]).tolist()))
-                if line_seen(camera, ln, uv[inverse == q], planes, skip=C).mean() <= 0.5:
+                k = x.bit_length() - 1
+                if line_seen(camera, crossing[k], uv[inverse == q], planes,
+                             skip=own[k]).mean() <= 0.5:
                     continue
-                allowed[(int(zi), int(zj))] = C
+                allowed[(int(zi), int(zj))] = own[k]
     neighbours: dict[int, list[tuple[int, set[int]]]] = {z: [] for z in range(nz)}
     for (zi, zj), C in allowed.items():
         neighbours[zi].append((zj, C))

@@ -47,9 +47,10 @@ class InpaintParams(mvframe.Params):
                         "(0: as many as a group's footprints span, at most 8; 1: one "
                         "resolution per rectified image, capped by --max-size)")
     texture: bool = Field(True, description="each cascade level synthesises from its own "
-                          "PatchMatch pyramid (line-aware start, eq. 3.12); --no-texture: "
-                          "each level from the coarser level's fill, resampled (smoother "
-                          "where much is synthesised)")
+                          "PatchMatch pyramid (line-aware start, eq. 3.12; beyond the "
+                          "thesis, docs/inpaint.md); --no-texture: each level from the "
+                          "coarser level's fill, resampled, as 3.4.1.2 (smoother where much "
+                          "is synthesised)")
     max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     overlays: bool = Field(True, description="write the output scene's inpaint_overlays "

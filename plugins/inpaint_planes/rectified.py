@@ -253,13 +253,16 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         # that too would make it the context of the fill that matters
         needed, a_t = target_coverage(grid, views, group.plane)
         hole = in_target & ~sampled & selection.dilate(needed, 2 * settings.patch_size)
-        coarser = resample_level(previous, grid) if previous is not None else None
-        # each level its own pyramid from the line-aware start (eq. 3.12): the coarser
-        # level's fill as the start (--no-texture) makes the levels agree where they meet,
-        # but EM from a smooth start at one resolution stays smooth (lund's road: blur where
-        # the cobbles should go) and drifts (court32_rec: the windows behind the car came
-        # out one flat brown; docs/benchmarks.md, session 17)
-        init = None if settings.texture else coarser
+        # 3.4.1.2 runs PatchMatch's coarse-to-fine upscaling through the cascade: each level
+        # from the coarser level's fill (--no-texture). By default each level runs its own
+        # pyramid from the line-aware start (eq. 3.12) instead, a measured departure: EM
+        # from the resampled start at one resolution stays smooth (lund's road: blur where
+        # the cobbles should go) and drifts (court32_rec: the wall behind the car came out
+        # one flat brown; docs/benchmarks.md, session 17). The coarser fill is resampled
+        # only where it is used: as that start, or where no patch fits (below)
+        coarser = None
+        if previous is not None and hole.any() and not settings.texture:
+            coarser = resample_level(previous, grid)
         source = near_sources(hole, sampled)
         patch = _fitting_patch(source, settings.patch_size)
         # what is synthesised: the hole, where PatchMatch (or the coarser level) fills it;
@@ -269,13 +272,15 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         synthesised = np.zeros_like(hole)
         if hole.any() and patch:
             image = patchmatch.inpaint(
-                image, hole, source=source, init=init,
+                image, hole, source=source, init=coarser,
                 source_resolution=np.where(np.isfinite(inv_area), inv_area, 0).astype(
                     np.float32),
                 target_resolution=np.nan_to_num(a_t, posinf=0).astype(np.float32),
                 patch_size=patch, seed=settings.seed)
             synthesised = hole
-        elif hole.any() and coarser is not None:
+        elif hole.any() and previous is not None:
+            if coarser is None:
+                coarser = resample_level(previous, grid)
             image = np.where(hole[..., None], coarser, image)
             synthesised = hole
         previous = results[level] = Level(grid, image.astype(np.float32), sampled,
