@@ -154,6 +154,23 @@ def test_ground_fit_is_robust_and_refuses_a_wall():
     assert pl.fit_ground(wall, up) is None
 
 
+def test_ransac_ground_is_refitted_to_its_support():
+    """refine_ground: a ground as RANSAC may draw it, leaning 1.5 degrees and 4 cm above
+    a road whose surface scatters by 3 cm, with a pavement 12 cm up in its support, is
+    refitted to the road: level, within 2 cm of its height."""
+    rng = np.random.default_rng(5)
+    up = np.array([0.0, 0.0, 1.0])
+    road = np.c_[rng.uniform(-10, 10, (5000, 2)), rng.normal(0.0, 0.03, 5000)]
+    pavement = np.c_[rng.uniform(-10, 10, 1200), rng.uniform(4, 6, 1200),
+                     rng.normal(0.12, 0.01, 1200)]
+    lean = np.radians(1.5)
+    plane = pl.Plane(normal=np.array([0.0, -np.sin(lean), np.cos(lean)]), d=0.04,
+                     points=np.concatenate([road, pavement]))
+    pl.refine_ground(plane, up)
+    assert np.degrees(np.arccos(np.clip(plane.normal @ up, -1.0, 1.0))) < 0.3
+    assert plane.d == pytest.approx(0.0, abs=0.02)  # from 0.04; the pavement pulls 1.3 cm
+
+
 def test_unseen_ground_follows_the_surface_under_the_cameras(tmp_path):
     """Where RANSAC finds no ground but the cameras see surface below them, the ground is
     fitted to it: a street falling 5 degrees along the capture, walked down at eye

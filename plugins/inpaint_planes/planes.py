@@ -306,11 +306,31 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
     merged = cluster_planes(raw, pts, alpha)[:max_planes]
     planes = [Plane(normal=n, d=d, points=pts[idx]) for n, d, idx in merged]
     up = scene.up / np.linalg.norm(scene.up)
-    if planes and not any(p.normal @ up > GROUND_MIN_COS for p in planes):
+    grounds = [p for p in planes if p.normal @ up > GROUND_MIN_COS]
+    if grounds:
+        refine_ground(max(grounds, key=lambda p: p.normal @ up), up)
+    elif planes:
         # planar structure but no ground in it (where nothing is planar, the editor says so)
         planes.append(unseen_ground(pts, up, threshold, scene))
     orient_bases(planes, scene.up)
     return planes
+
+
+def refine_ground(plane: Plane, up: np.ndarray) -> None:
+    """The ground RANSAC found, refitted to its support by :func:`fit_ground` (in place;
+    before the bases are set).
+
+    RANSAC keeps the hypothesis with the most samples within its 2 cm threshold, one of
+    many of near-equal count on a reconstructed road, whose samples scatter over several
+    centimetres and over the kerbs' levels: on street16_rec4 the grounds of twelve draws
+    lay at heights from -8.1 to +4.4 cm (the true road at 0, the pavement at 12 cm);
+    refitted, within -4.6 to -1.3 cm (docs/benchmarks.md, issue 6, session 18). The
+    unseen ground (:func:`unseen_ground`) is not refitted: it was fitted already, or has
+    no support to refit (street31_rec's, refitted to its samples within the threshold,
+    leant up to 1 degree and cost 0.2 dB)."""
+    fitted = fit_ground(plane.points, up)
+    if fitted is not None:
+        plane.normal, plane.d = fitted
 
 
 #: the share of the proxy's surface samples taken to lie below the unseen ground's level
