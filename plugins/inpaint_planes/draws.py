@@ -24,10 +24,11 @@ once in each: the rings of the views with targets (every draw's pixel-plane assi
 that scale), then every view against the rings of the views whose :data:`NEIGHBOURS`
 nearest cameras it is among (the work stays linear in the views).
 
-The score tells a draw that breaks the zones from one that does not (court32_rec, draws
-0-11: four at 0.08-0.11, eight at 0.27-0.30, among them 2 and 3); between good draws it
-is a weak guide (on street16_rec4 it did not put the six draws of seeds 0-5 in the order
-of their PSNRs).
+The score tells a draw that breaks the zones from one that does not; between good draws
+it is no guide. With one draw each and PatchMatch's seed held (docs/benchmarks.md, issue
+6, session 18): street31_rec's draws 1 and 4 score a fifth above the other six and lose
+1.2-1.5 dB. On street16_rec4 the eight draws score within 0.0629-0.0638, and the two
+that score highest have the two best PSNRs.
 """
 
 from __future__ import annotations

@@ -324,10 +324,12 @@ def refine_ground(plane: Plane, up: np.ndarray) -> None:
     many of near-equal count on a reconstructed road, whose samples scatter over several
     centimetres and over the kerbs' levels: on street16_rec4 the grounds of twelve draws
     lay at heights from -8.1 to +4.4 cm (the true road at 0, the pavement at 12 cm);
-    refitted, within -4.6 to -1.3 cm (docs/benchmarks.md, issue 6, session 18). The
-    unseen ground (:func:`unseen_ground`) is not refitted: it was fitted already, or has
-    no support to refit (street31_rec's, refitted to its samples within the threshold,
-    leant up to 1 degree and cost 0.2 dB)."""
+    refitted, within -4.6 to -1.3 cm, and the inpainted proxy's depth error in the removed
+    region fell from 0.204 to 0.128 m (docs/benchmarks.md, issue 6, session 18; the leans
+    did not improve: 0.24-1.28 degrees against 0.18-1.51). The unseen ground
+    (:func:`unseen_ground`) is not refitted: it was fitted already, or has no support to
+    refit (street31_rec's, refitted to its samples within the threshold, leant up to 1
+    degree and cost 0.2 dB)."""
     fitted = fit_ground(plane.points, up)
     if fitted is not None:
         plane.normal, plane.d = fitted
