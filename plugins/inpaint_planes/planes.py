@@ -229,11 +229,20 @@ def cluster_planes(planes, points: np.ndarray, alpha: float,
 GROUND_MIN_COS = 0.5
 
 
+def ground_index(planes: list[Plane], up: np.ndarray) -> int | None:
+    """3.3.1's ground: the plane whose normal has the highest dot product with ``up``
+    (unit), None where no normal lies within 60 degrees of it (:data:`GROUND_MIN_COS`)."""
+    if not planes:
+        return None
+    g = int(np.argmax([p.normal @ up for p in planes]))
+    return g if planes[g].normal @ up > GROUND_MIN_COS else None
+
+
 def orient_bases(planes: list[Plane], up: np.ndarray,
                  vertical_tolerance_degrees: float = 20.0) -> np.ndarray:
     """Mark the ground, compute the main direction and set each plane's basis (eq. 3.2).
 
-    Ground: the plane whose normal has the highest dot product with ``up``. Main
+    Ground: :func:`ground_index` (none where no normal is near ``up``). Main
     direction m_d: the intersection of the ground with the best-supported near-vertical
     plane (ground normal x wall normal); without a wall, any horizontal direction.
     Returns m_d (3,).
@@ -241,10 +250,10 @@ def orient_bases(planes: list[Plane], up: np.ndarray,
     up = up / np.linalg.norm(up)
     if not planes:
         return np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
-    g = int(np.argmax([p.normal @ up for p in planes]))
-    ground_n = planes[g].normal if planes[g].normal @ up > GROUND_MIN_COS else up
+    g = ground_index(planes, up)
+    ground_n = up if g is None else planes[g].normal
     for i, p in enumerate(planes):
-        p.is_ground = i == g and p.normal @ up > GROUND_MIN_COS
+        p.is_ground = i == g
     sin_tol = np.sin(np.radians(vertical_tolerance_degrees))
     walls = [p for p in planes if abs(p.normal @ up) < sin_tol]
     if walls:
@@ -306,9 +315,9 @@ def estimate_planes(scene: mvframe.Scene, *, samples: int = 40000, threshold: fl
     merged = cluster_planes(raw, pts, alpha)[:max_planes]
     planes = [Plane(normal=n, d=d, points=pts[idx]) for n, d, idx in merged]
     up = scene.up / np.linalg.norm(scene.up)
-    grounds = [p for p in planes if p.normal @ up > GROUND_MIN_COS]
-    if grounds:
-        refine_ground(max(grounds, key=lambda p: p.normal @ up), up)
+    g = ground_index(planes, up)
+    if g is not None:
+        refine_ground(planes[g], up)
     elif planes:
         # planar structure but no ground in it (where nothing is planar, the editor says so)
         planes.append(unseen_ground(pts, up, threshold, scene))
