@@ -415,3 +415,37 @@ def test_write_back_reads_the_views_own_group_first():
     along_cols = float(np.abs(np.diff(fill, axis=1)).mean())  # image columns: world x
     along_rows = float(np.abs(np.diff(fill, axis=0)).mean())
     assert along_cols > 4 * along_rows, (along_cols, along_rows)
+
+
+def test_a_level_with_the_coarser_levels_grid_reuses_its_fill(box_room, tmp_path,
+                                                              monkeypatch):
+    """Cascade levels capped by --max-size over the same box get the same grid: the finer
+    one takes the coarser one's fill instead of running PatchMatch on it again, and the
+    result is the same as running it again."""
+    from mvframe_inpaint_planes import patchmatch, rectified
+    from mvframe_inpaint_planes.editor import Inpaint, InpaintParams
+
+    calls = []
+    real = patchmatch.inpaint
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(rectified.patchmatch, "inpaint", spy)
+    path, _, _ = box_room
+    src = Scene.load(path)
+    lo, hi = np.array(BOX[0]) - 0.05, np.array(BOX[1]) + 0.05
+    params = InpaintParams(select_box=(*lo, *hi), dilate=2, max_size=40, levels=4,
+                           overlays=False)
+    runs = {}
+    for reuse in (True, False):
+        if not reuse:
+            monkeypatch.setattr(rectified, "_same_grid", lambda a, b: False)
+        calls.clear()
+        ctx = RunContext(cache_dir=tmp_path / f"c{reuse}", workdir=tmp_path / f"w{reuse}")
+        out = Inpaint().apply(src, params, ctx)
+        runs[reuse] = (len(calls), {v.id: out.view(v.id).image() for v in src.views})
+    assert 0 < runs[True][0] < runs[False][0]
+    for vid, image in runs[True][1].items():
+        assert np.array_equal(image, runs[False][1][vid])
