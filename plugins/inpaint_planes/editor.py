@@ -51,7 +51,7 @@ class InpaintParams(mvframe.Params):
                           "thesis, docs/inpaint.md); --no-texture: each level from the "
                           "coarser level's fill, resampled, as 3.4.1.2 (smoother where much "
                           "is synthesised)")
-    max_size: int = Field(768, ge=32, le=4096, description="largest side of a rectified "
+    max_size: int = Field(1536, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     overlays: bool = Field(True, description="write the output scene's inpaint_overlays "
                            "folder: each edited view with the reprojected pixels magenta "

@@ -40,7 +40,7 @@ class GroupResult:
 @dataclass
 class Settings:
     levels: int = 0  # 0: auto_levels
-    max_size: int = 768
+    max_size: int = 1536
     gamma: float = 10.0
     patch_size: int = 7
     seed: int = 0
