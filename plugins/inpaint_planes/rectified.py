@@ -229,7 +229,7 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         if previous is not None and settings.texture and _same_grid(grid, previous.grid):
             # the coarser level's box and cap gave this level the same grid (both capped
             # by max_size over one box): the same sources, hole and PatchMatch seed would
-            # give the same image again (street16_rec4: 2 of 13 PatchMatch calls)
+            # give the same image again (street16_rec4 with max_size 768: 2 of 13 calls)
             results[level] = previous
             continue
         colours, costs, areas = sample_sources(grid, views, settings, group.plane)
