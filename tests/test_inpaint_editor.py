@@ -422,7 +422,7 @@ def test_a_level_with_the_coarser_levels_grid_reuses_its_fill(box_room, tmp_path
     """Cascade levels capped by --max-size over the same box get the same grid: the finer
     one takes the coarser one's fill instead of running PatchMatch on it again, and the
     result is the same as running it again."""
-    from mvframe_inpaint_planes import patchmatch, rectified
+    from mvframe_inpaint_planes import patchmatch, rectified, rectify
     from mvframe_inpaint_planes.editor import Inpaint, InpaintParams
 
     calls = []
@@ -441,7 +441,7 @@ def test_a_level_with_the_coarser_levels_grid_reuses_its_fill(box_room, tmp_path
     runs = {}
     for reuse in (True, False):
         if not reuse:
-            monkeypatch.setattr(rectified, "_same_grid", lambda a, b: False)
+            monkeypatch.setattr(rectify.RectifiedGrid, "same_as", lambda a, b: False)
         calls.clear()
         ctx = RunContext(cache_dir=tmp_path / f"c{reuse}", workdir=tmp_path / f"w{reuse}")
         out = Inpaint().apply(src, params, ctx)

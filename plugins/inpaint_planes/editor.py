@@ -18,7 +18,7 @@ from .assignment import Line3D, assign_view, lines_and_bends
 from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
-from .rectified import GroupResult, Settings, inpaint_group
+from .rectified import MAX_SIZE, GroupResult, Settings, inpaint_group
 from .rectify import footprint
 from .reproject import COLOUR_TOL, Source, cleaned_depth, reproject_fill
 
@@ -51,7 +51,7 @@ class InpaintParams(mvframe.Params):
                           "thesis, docs/inpaint.md); --no-texture: each level from the "
                           "coarser level's fill, resampled, as 3.4.1.2 (smoother where much "
                           "is synthesised)")
-    max_size: int = Field(1536, ge=32, le=4096, description="largest side of a rectified "
+    max_size: int = Field(MAX_SIZE, ge=32, le=4096, description="largest side of a rectified "
                           "image in pixels")
     overlays: bool = Field(True, description="write the output scene's inpaint_overlays "
                            "folder: each edited view with the reprojected pixels magenta "

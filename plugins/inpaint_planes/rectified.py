@@ -37,10 +37,15 @@ class GroupResult:
     views: frozenset[str] = frozenset()  # the views whose target regions made the group
 
 
+#: largest side of a rectified image in pixels (``--max-size``; 768 until session 19:
+#: docs/benchmarks.md, issue 6)
+MAX_SIZE = 1536
+
+
 @dataclass
 class Settings:
     levels: int = 0  # 0: auto_levels
-    max_size: int = 1536
+    max_size: int = MAX_SIZE
     gamma: float = 10.0
     patch_size: int = 7
     seed: int = 0
@@ -226,11 +231,11 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
         lo, hi = _with_margin(box, group)
         grid = RectifiedGrid.covering(plane, lo, hi, level_pixel_size(
             group.finest, level, lo, hi, settings.max_size))
-        if previous is not None and settings.texture and _same_grid(grid, previous.grid):
+        if previous is not None and settings.texture and grid.same_as(previous.grid):
             # the coarser level's box and cap gave this level the same grid (both capped
             # by max_size over one box): the same sources, hole and PatchMatch seed would
-            # give the same image again (street16_rec4 with max_size 768: 2 of 13 calls)
-            results[level] = previous
+            # give the same image again (street16_rec4 with max_size 768: 2 of 13 calls).
+            # The level is left out: the write-back reads the coarser one for its pixels
             continue
         colours, costs, areas = sample_sources(grid, views, settings, group.plane)
         h, w = grid.height, grid.width
@@ -293,11 +298,6 @@ def inpaint_group(group: Group, planes: list[Plane], views: dict[str, ViewData],
                                           synthesised, inv_area.astype(np.float32))
     return GroupResult(group.plane, [r for r in results if r is not None], te,
                        frozenset(group.views))
-
-
-def _same_grid(a: RectifiedGrid, b: RectifiedGrid) -> bool:
-    return (a.plane is b.plane and a.pixel_size == b.pixel_size and a.width == b.width
-            and a.height == b.height and np.array_equal(a.corner, b.corner))
 
 
 def near_sources(hole: np.ndarray, sampled: np.ndarray, min_reach: int = 16) -> np.ndarray:

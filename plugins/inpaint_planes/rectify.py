@@ -32,6 +32,13 @@ class RectifiedGrid:
         return cls(plane, np.asarray(ab_min, float), float(pixel_size), int(size[0]),
                    int(size[1]))
 
+    def same_as(self, other: RectifiedGrid) -> bool:
+        """The same pixels on the same plane (the dataclass's ``==`` cannot compare the
+        corner arrays)."""
+        return (self.plane is other.plane and self.pixel_size == other.pixel_size
+                and self.width == other.width and self.height == other.height
+                and np.array_equal(self.corner, other.corner))
+
     def at_scale(self, factor: int) -> RectifiedGrid:
         """The same area with pixels ``factor`` times larger (a coarser cascade level)."""
         return RectifiedGrid(self.plane, self.corner, self.pixel_size * factor,
