@@ -37,9 +37,11 @@ class GroupResult:
     views: frozenset[str] = frozenset()  # the views whose target regions made the group
 
 
-#: largest side of a rectified image in pixels (``--max-size``; 768 until session 19:
-#: docs/benchmarks.md, issue 6)
-MAX_SIZE = 1536
+#: largest side of a rectified image in pixels (``--max-size``). 1536 in session 19, for
+#: street16_rec4 (+0.50 dB); on two more 16-view streets it cost 0.44 and 0.30 dB, with
+#: about twice the memory and two to three times the time (docs/benchmarks.md, issue 6,
+#: session 20)
+MAX_SIZE = 768
 
 
 @dataclass
