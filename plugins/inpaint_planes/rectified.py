@@ -39,8 +39,8 @@ class GroupResult:
 
 #: largest side of a rectified image in pixels (``--max-size``). 1536 in session 19, for
 #: street16_rec4 (+0.50 dB); on two more 16-view streets it cost 0.44 and 0.30 dB, with
-#: about twice the memory and two to three times the time (docs/benchmarks.md, issue 6,
-#: session 20)
+#: 1.9-2.4 times the memory and 1.75-1.94 times the time (docs/benchmarks.md, issue 6,
+#: sessions 19-20)
 MAX_SIZE = 768
 
 
