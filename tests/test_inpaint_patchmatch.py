@@ -154,6 +154,25 @@ def test_detect_lines_finds_edge_not_hole_border():
     assert len(L.detect_lines(flat, ~square_hole(64, 64, 20))) == 0
 
 
+def test_detect_lines_smooths_away_noise():
+    """Canny's Gaussian smoothing: on a render-like noisy image (Gaussian noise of 0.06,
+    about a 4-spp render's) the unsmoothed detector returns well over 50 segments, nearly
+    all noise; with the default smoothing only segments of the one real edge remain."""
+    h, slope = 128, 0.35
+    y, x = np.mgrid[0:h, 0:h].astype(np.float32)
+    below = (y - h / 2) - slope * (x - h / 2) > 0
+    clean = np.where(below[..., None], np.float32([0.6, 0.5, 0.4]), np.float32([0.2, 0.25, 0.3]))
+    hole = square_hole(h, h, 40)
+    for seed in range(3):
+        noise = np.random.default_rng(seed).normal(0, 0.06, clean.shape)
+        img = np.clip(clean + noise, 0, 1).astype(np.float32)
+        assert len(L.detect_lines(img, ~hole, sigma=0.0)) > 50
+        seg = L.detect_lines(img, ~hole)
+        ang = np.degrees(np.arctan2(seg[:, 3] - seg[:, 1], seg[:, 2] - seg[:, 0])) % 180
+        assert 1 <= len(seg) <= 6
+        assert np.all(np.abs(ang - np.degrees(np.arctan(slope))) < 3)
+
+
 def test_count_crossings_matches_brute_force():
     rng = np.random.default_rng(0)
     a = rng.uniform(0, 20, (7, 2))

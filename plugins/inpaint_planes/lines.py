@@ -1,9 +1,10 @@
 """Line-aware initialisation of the coarsest inpainting level (thesis 3.4.3.1, eq. 3.12).
 
-Straight lines are found with Canny + probabilistic Hough on the known (source) pixels at the
-highest resolution; at the coarsest level every target pixel t draws a source pixel s with the
-density G(s, t) of eq. 3.12, which discourages pairs (t, s) whose segment crosses many lines, and
-the patches around the drawn sources are transferred and mean-blended.
+Straight lines are found with Canny (its Gaussian smoothing included) + probabilistic Hough
+on the known (source) pixels at the highest resolution; at the coarsest level every target
+pixel t draws a source pixel s with the density G(s, t) of eq. 3.12, which discourages pairs
+(t, s) whose segment crosses many lines, and the patches around the drawn sources are
+transferred and mean-blended.
 
 Conventions: pixel positions are ``(y, x)`` rows of int arrays; line segments are OpenCV's
 ``(x1, y1, x2, y2)`` rows of float arrays, in pixel-centre coordinates of the image they were
@@ -26,6 +27,15 @@ __all__ = [
 ]
 
 
+#: standard deviation (px) of the Gaussian that Canny's detector smooths with before its
+#: gradient (Canny 1986; OpenCV's ``cv2.Canny`` leaves that step to the caller). Without it
+#: the per-pixel noise of a 4-spp render is edges: 33 segments on a street31_rec facade, 68
+#: on its ground, nearly all noise, and extended through the hole they split it into cells
+#: that eq. 3.12 fills from the few sources inside each (the facade's darkest); at 1.4,
+#: 0 and 2 segments (docs/benchmarks.md, session 21)
+CANNY_SIGMA = 1.4
+
+
 def detect_lines(
     image: np.ndarray,
     source: np.ndarray,
@@ -35,6 +45,7 @@ def detect_lines(
     min_length: float | None = None,
     max_gap: float = 3.0,
     max_lines: int = 256,
+    sigma: float = CANNY_SIGMA,
 ) -> np.ndarray:
     """Straight line segments of the known pixels (Canny edge detector + Hough transform).
 
@@ -43,6 +54,8 @@ def detect_lines(
     content is known; edges closer than 2 px to an unknown pixel are dropped, so that the border
     of the hole (whose content is arbitrary) yields no line. min_length: shortest segment kept,
     default ``max(8, 0.04 * max(H, W))`` px; it is also the Hough accumulator threshold.
+    sigma: Canny's Gaussian smoothing (px; 0: none), over the known pixels only (normalised
+    convolution, so the hole's content does not bleed into them).
     Returns (N, 4) float32 ``(x1, y1, x2, y2)``, the ``max_lines`` longest segments.
     """
     img = np.asarray(image, dtype=np.float32)
@@ -51,9 +64,16 @@ def detect_lines(
     if img.ndim == 3 and img.shape[2] not in (1, 3):
         raise ValueError(f"image must have 1 or 3 channels, got {img.shape[2]}")
     h, w = img.shape[:2]
+    img = np.nan_to_num(img)
+    if sigma > 0:
+        m = np.asarray(source, np.float32)
+        den = cv2.GaussianBlur(m, (0, 0), sigma)
+        num = cv2.GaussianBlur(img * (m if img.ndim == 2 else m[..., None]), (0, 0), sigma)
+        den = np.maximum(den, 1e-6)
+        img = num / (den if img.ndim == 2 else den[..., None])
     # 8-bit colour Canny: the gradient of the channel with the strongest response, so that
     # edges between regions of equal grey level are found too
-    u8 = np.ascontiguousarray(np.clip(np.nan_to_num(img) * 255.0 + 0.5, 0, 255).astype(np.uint8))
+    u8 = np.ascontiguousarray(np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8))
     edges = cv2.Canny(u8, float(low_threshold), float(high_threshold), L2gradient=True)
     known = cv2.erode(np.asarray(source, np.uint8), np.ones((5, 5), np.uint8),
                       borderType=cv2.BORDER_REPLICATE)
@@ -64,10 +84,41 @@ def detect_lines(
                             minLineLength=float(min_length), maxLineGap=float(max_gap))
     if found is None:
         return np.zeros((0, 4), np.float32)
-    seg = found.reshape(-1, 4).astype(np.float32)
+    seg = _refit(found.reshape(-1, 4).astype(np.float64), edges)
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
     order = np.argsort(-length, kind="stable")[:max_lines]
-    return seg[order]
+    return seg[order].astype(np.float32)
+
+
+def _refit(seg: np.ndarray, edges: np.ndarray, reach: float = 1.5) -> np.ndarray:
+    """Each Hough segment (N, 4) moved onto the total-least-squares line of the edge pixels
+    within ``reach`` px of it, its ends projected onto that line: the Hough transform's
+    angle and offset are quantised to its 1 degree and 1 px bins, and a short segment's
+    error grows along its extension through the hole (the slanted edge of
+    ``test_line_init_keeps_slanted_edge_straight``, once smoothed: 2.25 px off across the
+    32-px hole without the refit). Segments with fewer than 4 such pixels are kept as they
+    are."""
+    ey, ex = np.nonzero(edges)
+    pts = np.stack([ex, ey], 1).astype(np.float64)
+    out = seg.copy()
+    for i, (x1, y1, x2, y2) in enumerate(seg):
+        d = np.array([x2 - x1, y2 - y1])
+        n = float(np.hypot(*d))
+        if n < 1e-9:
+            continue
+        u = d / n
+        rel = pts - (x1, y1)
+        along = rel @ u
+        near = (np.abs(rel @ (-u[1], u[0])) <= reach) & (along >= -reach) & (along <= n + reach)
+        if near.sum() < 4:
+            continue
+        p = pts[near]
+        c = p.mean(0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        v = vt[0] if vt[0] @ u >= 0 else -vt[0]
+        ends = np.array([[x1, y1], [x2, y2]]) - c
+        out[i] = (c + np.outer(ends @ v, v)).ravel()
+    return out
 
 
 def extend_segments(lines: np.ndarray, length: float) -> np.ndarray:
