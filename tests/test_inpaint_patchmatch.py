@@ -171,6 +171,8 @@ def test_detect_lines_smooths_away_noise():
         ang = np.degrees(np.arctan2(seg[:, 3] - seg[:, 1], seg[:, 2] - seg[:, 0])) % 180
         assert 1 <= len(seg) <= 6
         assert np.all(np.abs(ang - np.degrees(np.arctan(slope))) < 3)
+    one = L.detect_lines(img[..., :1], ~hole)  # a single-channel image smooths alike
+    assert len(one) >= 1 and one.shape[1] == 4
 
 
 def test_count_crossings_matches_brute_force():

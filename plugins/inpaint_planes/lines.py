@@ -67,10 +67,11 @@ def detect_lines(
     img = np.nan_to_num(img)
     if sigma > 0:
         m = np.asarray(source, np.float32)
-        den = cv2.GaussianBlur(m, (0, 0), sigma)
-        num = cv2.GaussianBlur(img * (m if img.ndim == 2 else m[..., None]), (0, 0), sigma)
-        den = np.maximum(den, 1e-6)
-        img = num / (den if img.ndim == 2 else den[..., None])
+        den = np.maximum(cv2.GaussianBlur(m, (0, 0), sigma), 1e-6)
+        if img.ndim == 3:
+            m, den = m[..., None], den[..., None]
+        # (cv2 drops a single channel's axis: reshape back)
+        img = cv2.GaussianBlur(img * m, (0, 0), sigma).reshape(img.shape) / den
     # 8-bit colour Canny: the gradient of the channel with the strongest response, so that
     # edges between regions of equal grey level are found too
     u8 = np.ascontiguousarray(np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8))
