@@ -45,12 +45,15 @@ def telea(img: np.ndarray, hole: np.ndarray) -> np.ndarray:
     return cv2.inpaint(u8, hole.astype(np.uint8), 3, cv2.INPAINT_TELEA).astype(np.float32) / 255
 
 
-def edge_image(h: int, slope: float, noise: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
-    """Two flat colours separated by the straight line y - h/2 = slope (x - h/2)."""
+def edge_image(h: int, slope: float, noise: float = 0.02, seed: int = 0,
+               colours: tuple[np.ndarray, np.ndarray] = (COL_A, COL_B)
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Two flat colours (below, above) separated by the straight line y - h/2 = slope
+    (x - h/2), with Gaussian noise of standard deviation ``noise``."""
     y, x = np.mgrid[0:h, 0:h].astype(np.float32)
     below = (y - h / 2) - slope * (x - h / 2) > 0
-    img = np.where(below[..., None], COL_A, COL_B)
-    img = img + np.random.default_rng(0).normal(0, noise, img.shape)
+    img = np.where(below[..., None], colours[0], colours[1])
+    img = img + np.random.default_rng(seed).normal(0, noise, img.shape)
     return np.clip(img, 0, 1).astype(np.float32), below
 
 
@@ -159,13 +162,10 @@ def test_detect_lines_smooths_away_noise():
     about a 4-spp render's) the unsmoothed detector returns well over 50 segments, nearly
     all noise; with the default smoothing only segments of the one real edge remain."""
     h, slope = 128, 0.35
-    y, x = np.mgrid[0:h, 0:h].astype(np.float32)
-    below = (y - h / 2) - slope * (x - h / 2) > 0
-    clean = np.where(below[..., None], np.float32([0.6, 0.5, 0.4]), np.float32([0.2, 0.25, 0.3]))
+    colours = (np.float32([0.6, 0.5, 0.4]), np.float32([0.2, 0.25, 0.3]))
     hole = square_hole(h, h, 40)
     for seed in range(3):
-        noise = np.random.default_rng(seed).normal(0, 0.06, clean.shape)
-        img = np.clip(clean + noise, 0, 1).astype(np.float32)
+        img, _ = edge_image(h, slope, 0.06, seed, colours)
         assert len(L.detect_lines(img, ~hole, sigma=0.0)) > 50
         seg = L.detect_lines(img, ~hole)
         ang = np.degrees(np.arctan2(seg[:, 3] - seg[:, 1], seg[:, 2] - seg[:, 0])) % 180

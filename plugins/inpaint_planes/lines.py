@@ -16,6 +16,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .resampling import masked_gaussian
+
 __all__ = [
     "count_crossings",
     "detect_lines",
@@ -66,12 +68,7 @@ def detect_lines(
     h, w = img.shape[:2]
     img = np.nan_to_num(img)
     if sigma > 0:
-        m = np.asarray(source, np.float32)
-        den = np.maximum(cv2.GaussianBlur(m, (0, 0), sigma), 1e-6)
-        if img.ndim == 3:
-            m, den = m[..., None], den[..., None]
-        # (cv2 drops a single channel's axis: reshape back)
-        img = cv2.GaussianBlur(img * m, (0, 0), sigma).reshape(img.shape) / den
+        img = masked_gaussian(img, source, sigma)
     # 8-bit colour Canny: the gradient of the channel with the strongest response, so that
     # edges between regions of equal grey level are found too
     u8 = np.ascontiguousarray(np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8))
@@ -85,10 +82,14 @@ def detect_lines(
                             minLineLength=float(min_length), maxLineGap=float(max_gap))
     if found is None:
         return np.zeros((0, 4), np.float32)
-    seg = _refit(found.reshape(-1, 4).astype(np.float64), edges)
+    seg = _longest(found.reshape(-1, 4).astype(np.float64), max_lines)
+    return _longest(_refit(seg, edges), max_lines).astype(np.float32)
+
+
+def _longest(seg: np.ndarray, n: int) -> np.ndarray:
+    """The ``n`` longest of the segments (N, 4), longest first."""
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
-    order = np.argsort(-length, kind="stable")[:max_lines]
-    return seg[order].astype(np.float32)
+    return seg[np.argsort(-length, kind="stable")[:n]]
 
 
 def _refit(seg: np.ndarray, edges: np.ndarray, reach: float = 1.5) -> np.ndarray:

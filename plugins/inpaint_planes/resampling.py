@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numba
 import numpy as np
 
@@ -353,3 +354,22 @@ def point_sample(src: np.ndarray, coords: np.ndarray) -> np.ndarray:
     out = np.full(coords.shape[:2] + (src.shape[2],), np.nan, dtype=np.float32)
     out[ok] = src[j[ok].astype(np.int64), i[ok].astype(np.int64)]
     return out
+
+
+def masked_gaussian(image: np.ndarray, known: np.ndarray, sigma: float,
+                    min_weight: float = 0.0) -> np.ndarray:
+    """Normalised Gaussian smoothing (standard deviation ``sigma`` px) of ``image`` (H, W)
+    or (H, W, C) from its ``known`` pixels (H, W) bool: each pixel becomes the
+    Gaussian-weighted mean of the known pixels around it, so what the unknown ones hold
+    (NaN included) does not bleed in. Where the known pixels' weight is at most
+    ``min_weight`` the result is NaN (``min_weight`` 0: 0 where no known pixel is near).
+    Returns float32 of the image's shape."""
+    a = np.asarray(image, np.float32)
+    k = np.asarray(known, bool)
+    w = cv2.GaussianBlur(k.astype(np.float32), (0, 0), sigma)
+    if a.ndim == 3:
+        k, w = k[..., None], w[..., None]
+    # (cv2 drops a single channel's axis: reshape back)
+    v = cv2.GaussianBlur(np.where(k, a, 0).astype(np.float32), (0, 0), sigma).reshape(a.shape)
+    out = v / np.maximum(w, 1e-6)
+    return np.where(w > min_weight, out, np.nan).astype(np.float32) if min_weight > 0 else out

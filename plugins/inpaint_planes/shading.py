@@ -39,6 +39,7 @@ import numpy as np
 import mvframe
 
 from .planes import Plane
+from .resampling import masked_gaussian
 
 #: how far from the removed geometry the sky occlusion is recomputed, metres
 AO_REACH_M = 2.5
@@ -239,14 +240,6 @@ def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: m
     return k
 
 
-def _smooth_fill(grid: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarray:
-    """Normalised Gaussian smoothing of ``grid`` from its ``known`` cells (NaN where no
-    known cell is near)."""
-    w = cv2.GaussianBlur(known.astype(np.float32), (0, 0), sigma)
-    v = cv2.GaussianBlur(np.where(known, grid, 0).astype(np.float32), (0, 0), sigma)
-    return np.where(w > 1e-3, v / np.maximum(w, 1e-6), np.nan)
-
-
 def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Correction,
               seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
     """The gain G (H, W, 3) of the module's model for one view, and where it would exceed
@@ -297,8 +290,9 @@ def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Correction,
                            light.offset, light.bounce, seed=seed)
         V_clean_g[gsel], V_obj_g[gsel] = Vc, Vo
     ratio_g = np.where(gsel, V_obj_g / np.maximum(V_clean_g, 1e-3), 1.0)
-    ratio_g = _smooth_fill(ratio_g, gsel, 1.0)
-    Vc_g = _smooth_fill(V_clean_g, gsel, 1.0)
+    # smoothed from the sampled cells, NaN where none is near
+    ratio_g = masked_gaussian(ratio_g, gsel, 1.0, min_weight=1e-3)
+    Vc_g = masked_gaussian(V_clean_g, gsel, 1.0, min_weight=1e-3)
     ratio = cv2.resize(np.nan_to_num(ratio_g, nan=1.0).astype(np.float32), (w, h),
                        interpolation=cv2.INTER_LINEAR)
     Vc_full = cv2.resize(np.nan_to_num(Vc_g, nan=1.0).astype(np.float32), (w, h),
