@@ -78,6 +78,51 @@ def test_ours_is_split_by_its_layers(bench):
     assert 0 < r["synthesised_share"] < 1
     assert np.isfinite(r["psnr_synthesised"]) and np.isfinite(r["psnr_reprojected"])
     assert "synthesised_share" not in bench["results"]["telea"]
+    # the synthesised fill's level against the truth's, split by the truth's sunlight: the
+    # whole is the pixel-weighted sum of its two parts
+    share = r["synthesised_sunlit_share"]
+    assert 0 <= share <= 1
+    assert abs(r["synthesised_bias"]) < 0.5
+    parts = [(share, "synthesised_bias_sunlit"), (1 - share, "synthesised_bias_shadowed")]
+    assert r["synthesised_bias"] == pytest.approx(
+        sum(w * r[k] for w, k in parts if w > 0), abs=1e-9)
+    assert "synthesised_bias" not in bench["results"]["telea"]
+
+
+def test_synthesised_bias_by_the_truths_sunlight():
+    """The fill's level: a view whose synthesised left half is brighter than the truth and
+    whose right half is exact has that difference as its sunlit bias (the left half sunlit)
+    and none as its shadowed one; the whole is their pixel-weighted mean."""
+    from mvframe_inpaint_planes.bench import _by_layer
+
+    h, w = 8, 12
+    truth = np.full((h, w, 3), 0.05, np.float32)
+    image = truth.copy()
+    image[:, : w // 2] = 0.2
+    removed = np.zeros((h, w), bool)
+    removed[2:6] = True  # 48 pixels, all synthesised
+    sunlit = np.zeros((h, w), bool)
+    sunlit[:, : w // 2] = True
+
+    class View:
+        mask_paths = {"inpainted_synthesised": None}
+
+        def mask(self, name):
+            return removed
+
+    class Out:
+        def view(self, k):
+            return View()
+
+    r = _by_layer(Out(), ["v"], {"v": removed}, {"v": image}, {"v": truth}, {"v": sunlit})
+    step = float(imageio.tonemap(np.float32(0.2)) - imageio.tonemap(np.float32(0.05)))
+    assert r["synthesised_share"] == 1.0 and r["synthesised_sunlit_share"] == 0.5
+    assert r["synthesised_bias_sunlit"] == pytest.approx(step, abs=1e-6)
+    assert r["synthesised_bias_shadowed"] == pytest.approx(0.0, abs=1e-9)
+    assert r["synthesised_bias"] == pytest.approx(step / 2, abs=1e-6)
+    without = _by_layer(Out(), ["v"], {"v": removed}, {"v": image}, {"v": truth})
+    assert without["synthesised_bias"] == pytest.approx(step / 2, abs=1e-6)
+    assert "synthesised_bias_sunlit" not in without
 
 
 def test_multi_view_methods_are_consistent(bench, unedited):

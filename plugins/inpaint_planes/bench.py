@@ -99,12 +99,21 @@ def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.
 
 
 def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
-              images: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[str, float]:
+              images: dict[str, np.ndarray], truth: dict[str, np.ndarray],
+              sunlit: dict[str, np.ndarray] | None = None) -> dict[str, float]:
     """The editor's removed pixels split by its own layers: ``psnr_synthesised`` and
     ``psnr_reprojected`` (mean over the views of the PSNR within each part; reprojected
     counts every removed pixel not synthesised, from other views directly or through a
-    plane) and ``synthesised_share`` (of all the views' removed pixels)."""
+    plane) and ``synthesised_share`` (of all the views' removed pixels).
+
+    The level of the synthesised fill: ``synthesised_bias``, its mean tone-mapped colour
+    less the truth's over the synthesised pixels of all views (negative: too dark); with
+    the truth's sun visibility (``sunlit``, per view (H, W) bool), the same over the
+    synthesised pixels the sun reaches in the truth and over those it does not
+    (``synthesised_bias_sunlit``, ``synthesised_bias_shadowed``) and the sunlit share
+    (``synthesised_sunlit_share``)."""
     syn_psnr, rep_psnr, n_syn, n_all = [], [], 0, 0
+    diff = {"": [0.0, 0], "_sunlit": [0.0, 0], "_shadowed": [0.0, 0]}
     for k in ids:
         m = masks[k]
         v = out.view(k)
@@ -113,14 +122,37 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
         n_syn, n_all = n_syn + int(syn.sum()), n_all + int(m.sum())
         if syn.any():
             syn_psnr.append(mvframe.metrics.psnr(images[k], truth[k], syn))
+            d = (mvframe.imageio.tonemap(images[k]).astype(np.float64)
+                 - mvframe.imageio.tonemap(truth[k])).mean(axis=2)
+            parts = {"": syn}
+            if sunlit is not None:
+                parts.update({"_sunlit": syn & sunlit[k], "_shadowed": syn & ~sunlit[k]})
+            for name, part in parts.items():
+                diff[name][0] += float(d[part].sum())
+                diff[name][1] += int(part.sum())
         if (m & ~syn).any():
             rep_psnr.append(mvframe.metrics.psnr(images[k], truth[k], m & ~syn))
 
     def mean(xs: list[float]) -> float:
         return float(np.mean(xs)) if xs else float("nan")
 
-    return {"psnr_synthesised": mean(syn_psnr), "psnr_reprojected": mean(rep_psnr),
-            "synthesised_share": n_syn / max(1, n_all)}
+    r = {"psnr_synthesised": mean(syn_psnr), "psnr_reprojected": mean(rep_psnr),
+         "synthesised_share": n_syn / max(1, n_all)}
+    for name, (total, count) in diff.items():
+        if name == "" or sunlit is not None:
+            r[f"synthesised_bias{name}"] = total / count if count else float("nan")
+    if sunlit is not None:
+        r["synthesised_sunlit_share"] = diff["_sunlit"][1] / max(1, n_syn)
+    return r
+
+
+def _true_sunlit(gt: Path, ids: list[str]) -> dict[str, np.ndarray] | None:
+    """The object-free truth's sun visibility of each view (gt/shadow_noobj/sun_00/, as
+    `mvframe synth outdoor` writes it for its eval suns), or None where any view lacks it."""
+    paths = {k: gt / "shadow_noobj" / "sun_00" / f"{k}.png" for k in ids}
+    if not all(p.is_file() for p in paths.values()):
+        return None
+    return {k: mvframe.imageio.read_mask(p, what="true sun visibility") for k, p in paths.items()}
 
 
 def consistency(images: dict[str, np.ndarray], masks: dict[str, np.ndarray], scene,
@@ -214,6 +246,7 @@ class InpaintBenchmark(mvframe.Benchmark):
         truth_img = {k: mvframe.imageio.read_image(gt / "composite_noobj" / f"{k}.exr",
                                                    "linear_exr") for k in ids}
         metres = scene.metric_scale or 1.0
+        sunlit = _true_sunlit(gt, ids)
         n = len(scene)
         methods = [m.strip() for m in params.methods.split(",") if m.strip()]
         for method in methods:
@@ -241,7 +274,7 @@ class InpaintBenchmark(mvframe.Benchmark):
                         lambda ip=ip: Inpaint().apply(scene, ip, ctx))
                     images = {k: out.view(k).image() for k in ids}
                     r = score(images)
-                    r.update(_by_layer(out, ids, masks, images, truth_img))
+                    r.update(_by_layer(out, ids, masks, images, truth_img, sunlit))
                     r["depth_error_m"], r["depth_coverage"] = depth_error(
                         out.proxy, truth, scene, masks, metres)
                     r["seconds_per_view"] = secs / max(1, n)
