@@ -89,7 +89,7 @@ def test_ours_is_split_by_its_layers(bench):
     assert "synthesised_bias" not in bench["results"]["telea"]
 
 
-def test_synthesised_bias_by_the_truths_sunlight():
+def test_synthesised_bias_by_the_truths_sunlight(tmp_path):
     """The fill's level: a view whose synthesised left half is brighter than the truth and
     whose right half is exact has that difference as its sunlit bias (the left half sunlit)
     and none as its shadowed one; the whole is their pixel-weighted mean."""
@@ -103,6 +103,7 @@ def test_synthesised_bias_by_the_truths_sunlight():
     removed[2:6] = True  # 48 pixels, all synthesised
     sunlit = np.zeros((h, w), bool)
     sunlit[:, : w // 2] = True
+    imageio.write_mask(tmp_path / "v.png", sunlit)
 
     class View:
         mask_paths = {"inpainted_synthesised": None}
@@ -114,7 +115,8 @@ def test_synthesised_bias_by_the_truths_sunlight():
         def view(self, k):
             return View()
 
-    r = _by_layer(Out(), ["v"], {"v": removed}, {"v": image}, {"v": truth}, {"v": sunlit})
+    r = _by_layer(Out(), ["v"], {"v": removed}, {"v": image}, {"v": truth},
+                  {"v": tmp_path / "v.png"})
     step = float(imageio.tonemap(np.float32(0.2)) - imageio.tonemap(np.float32(0.05)))
     assert r["synthesised_share"] == 1.0 and r["synthesised_sunlit_share"] == 0.5
     assert r["synthesised_bias_sunlit"] == pytest.approx(step, abs=1e-6)

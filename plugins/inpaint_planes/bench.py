@@ -100,7 +100,7 @@ def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.
 
 def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
               images: dict[str, np.ndarray], truth: dict[str, np.ndarray],
-              sunlit: dict[str, np.ndarray] | None = None) -> dict[str, float]:
+              sunlit: dict[str, Path] | None = None) -> dict[str, float]:
     """The editor's removed pixels split by its own layers: ``psnr_synthesised`` and
     ``psnr_reprojected`` (mean over the views of the PSNR within each part; reprojected
     counts every removed pixel not synthesised, from other views directly or through a
@@ -108,7 +108,8 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
 
     The level of the synthesised fill: ``synthesised_bias``, its mean tone-mapped colour
     less the truth's over the synthesised pixels of all views (negative: too dark); with
-    the truth's sun visibility (``sunlit``, per view (H, W) bool), the same over the
+    the truth's sun visibility (``sunlit``, each view's mask file, read when it is used), the
+    same over the
     synthesised pixels the sun reaches in the truth and over those it does not
     (``synthesised_bias_sunlit``, ``synthesised_bias_shadowed``) and the sunlit share
     (``synthesised_sunlit_share``)."""
@@ -126,7 +127,8 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
                  - mvframe.imageio.tonemap(truth[k])).mean(axis=2)
             parts = {"": syn}
             if sunlit is not None:
-                parts.update({"_sunlit": syn & sunlit[k], "_shadowed": syn & ~sunlit[k]})
+                lit = mvframe.imageio.read_mask(sunlit[k], what="true sun visibility")
+                parts.update({"_sunlit": syn & lit, "_shadowed": syn & ~lit})
             for name, part in parts.items():
                 diff[name][0] += float(d[part].sum())
                 diff[name][1] += int(part.sum())
@@ -146,13 +148,12 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
     return r
 
 
-def _true_sunlit(gt: Path, ids: list[str]) -> dict[str, np.ndarray] | None:
-    """The object-free truth's sun visibility of each view (gt/shadow_noobj/sun_00/, as
-    `mvframe synth outdoor` writes it for its eval suns), or None where any view lacks it."""
+def _true_sunlit(gt: Path, ids: list[str]) -> dict[str, Path] | None:
+    """The files of the object-free truth's sun visibility of each view
+    (gt/shadow_noobj/sun_00/, as `mvframe synth outdoor` writes them for its eval suns), or
+    None where any view lacks one."""
     paths = {k: gt / "shadow_noobj" / "sun_00" / f"{k}.png" for k in ids}
-    if not all(p.is_file() for p in paths.values()):
-        return None
-    return {k: mvframe.imageio.read_mask(p, what="true sun visibility") for k, p in paths.items()}
+    return paths if all(p.is_file() for p in paths.values()) else None
 
 
 def consistency(images: dict[str, np.ndarray], masks: dict[str, np.ndarray], scene,
