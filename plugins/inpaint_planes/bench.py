@@ -108,13 +108,12 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
 
     The level of the synthesised fill: ``synthesised_bias``, its mean tone-mapped colour
     less the truth's over the synthesised pixels of all views (negative: too dark); with
-    the truth's sun visibility (``sunlit``, each view's mask file, read when it is used), the
-    same over the
-    synthesised pixels the sun reaches in the truth and over those it does not
-    (``synthesised_bias_sunlit``, ``synthesised_bias_shadowed``) and the sunlit share
-    (``synthesised_sunlit_share``)."""
+    the truth's sun visibility (``sunlit``, each view's mask file, read when it is used),
+    the same over the synthesised pixels the sun reaches in the truth and over those it
+    does not (``synthesised_bias_sunlit``, ``synthesised_bias_shadowed``) and the sunlit
+    share (``synthesised_sunlit_share``)."""
     syn_psnr, rep_psnr, n_syn, n_all = [], [], 0, 0
-    diff = {"": [0.0, 0], "_sunlit": [0.0, 0], "_shadowed": [0.0, 0]}
+    diff = {"": [0.0, 0], "_sunlit": [0.0, 0], "_shadowed": [0.0, 0]}  # name: [sum, count]
     for k in ids:
         m = masks[k]
         v = out.view(k)
@@ -123,15 +122,16 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
         n_syn, n_all = n_syn + int(syn.sum()), n_all + int(m.sum())
         if syn.any():
             syn_psnr.append(mvframe.metrics.psnr(images[k], truth[k], syn))
-            d = (mvframe.imageio.tonemap(images[k]).astype(np.float64)
-                 - mvframe.imageio.tonemap(truth[k])).mean(axis=2)
-            parts = {"": syn}
+            # tone-mapped differences of the synthesised pixels only, channels averaged
+            d = (mvframe.imageio.tonemap(images[k][syn]).astype(np.float64)
+                 - mvframe.imageio.tonemap(truth[k][syn])).mean(axis=1)
+            parts = {"": slice(None)}
             if sunlit is not None:
-                lit = mvframe.imageio.read_mask(sunlit[k], what="true sun visibility")
-                parts.update({"_sunlit": syn & lit, "_shadowed": syn & ~lit})
+                lit = mvframe.imageio.read_mask(sunlit[k], what="true sun visibility")[syn]
+                parts.update({"_sunlit": lit, "_shadowed": ~lit})
             for name, part in parts.items():
                 diff[name][0] += float(d[part].sum())
-                diff[name][1] += int(part.sum())
+                diff[name][1] += int(d[part].size)
         if (m & ~syn).any():
             rep_psnr.append(mvframe.metrics.psnr(images[k], truth[k], m & ~syn))
 
