@@ -257,10 +257,12 @@ def test_inpaint_shadows_contact_fills_the_band(tmp_path):
     _lit_scene(tmp_path, contact=0.5)
     path = tmp_path / "scene"
     out = tmp_path / "out"
-    p = run_cli("-q", "chain", path, "inpaint", "--dilate", "1", "--out", out)  # the default
+    p = run_cli("-q", "chain", path, "inpaint", "--dilate", "1", "--shadows", "contact",
+                "--out", out)
     assert p.returncode == 0, p.stderr
     res, scene = Scene.load(out), Scene.load(path)
     assert res.metadata["inpaint"]["contact_pixels"] > 100
+    assert res.metadata["inpaint"]["cast_pixels"] == 0  # the cast rule is remove's
     cleaned = submesh(scene.proxy, kept_faces(scene, layer_masks(scene, "remove"),
                                               RunContext(cache_dir=tmp_path / "c")))
     for view in scene.views:
@@ -278,6 +280,25 @@ def test_inpaint_shadows_contact_fills_the_band(tmp_path):
                 "--out", tmp_path / "keep")
     assert p.returncode == 0, p.stderr
     assert Scene.load(tmp_path / "keep").metadata["inpaint"]["contact_pixels"] == 0
+
+
+def test_shadows_auto_removes_where_the_scene_has_a_sun(tmp_path):
+    """The default, 'auto': 'remove' (with the cast rule) on a scene with a sun; on one
+    without, 'contact' (where 'remove' would refuse)."""
+    _lit_scene(tmp_path)
+    p = run_cli("-q", "chain", tmp_path / "scene", "inpaint", "--dilate", "1", "--out",
+                tmp_path / "out")
+    assert p.returncode == 0, p.stderr
+    meta = Scene.load(tmp_path / "out").metadata["inpaint"]
+    assert meta["shadows"] == "remove" and meta["shadow_views"] > 0
+    room = tmp_path / "room"
+    make_box_room(room, views=3, width=64, height=48)
+    assert Scene.load(room).lighting.sun is None
+    p = run_cli("-q", "chain", room, "inpaint", "--select-box", "1.5,-3.1,-0.1,2.7,-2.2,1.0",
+                "--out", tmp_path / "room_out")
+    assert p.returncode == 0, p.stderr
+    meta = Scene.load(tmp_path / "room_out").metadata["inpaint"]
+    assert meta["shadows"] == "contact" and meta["shadow_views"] == 0
 
 
 def test_shadows_remove_needs_a_sun(tmp_path):
@@ -299,3 +320,56 @@ def test_hemisphere_is_cosine_weighted(n):
     assert (d[:, 2] > 0).all()
     # E[cos] under a cosine-weighted density is 2/3
     assert abs(d[:, 2].mean() - 2 / 3) < 0.03
+
+
+def test_cast_shadow_finds_what_the_objects_proxy_misses(tmp_path):
+    """_lit_scene's box casts its shadow in the images, but its proxy is the front half
+    only (y < 0.5, what MVS makes of an object seen from one side): the proxy's own sun
+    rays miss the shadow of the back half. The cast rule finds most of that, and nothing
+    of the wall's shadow or of the far ground."""
+    scene, sun, _, box = _lit_scene(tmp_path)
+    bv, bf = box_mesh((0.0, 0.0, 0.0), (1.0, 0.5, 1.0))
+    clean_faces = len(scene.proxy.faces) - len(box.faces)
+    clean = Proxy(scene.proxy.vertices[:-len(box.vertices)], scene.proxy.faces[:clean_faces])
+    half = Proxy(np.concatenate([clean.vertices, bv]),
+                 np.concatenate([clean.faces, bf + len(clean.vertices)]))
+    scene = scene.derive(tmp_path / "staging2")
+    scene.set_proxy(half)
+    scene.save(tmp_path / "half")
+    scene = Scene.load(tmp_path / "half")
+    masks = layer_masks(scene, "remove")
+    keep = kept_faces(scene, masks, RunContext(cache_dir=tmp_path / "cache"))
+    cleaned, removed = submesh(scene.proxy, keep), submesh(scene.proxy, ~keep)
+    assert len(removed.faces) >= 8
+    up = np.array([0.0, 0.0, 1.0])
+    found_missed, n_missed = 0, 0
+    for view in scene.views:
+        m = masks[view.id]
+        X = _seen(scene, view.id, cleaned)
+        ground = (np.abs(X[..., 2]) < 1e-3) & ~m
+        Xf = X.reshape(-1, 3)
+        n = np.tile(up, (len(Xf), 1))
+        by_box = ~shading.sun_visible(Xf, n, sun, box, 1e-3).reshape(H, W)
+        by_proxy = ~shading.sun_visible(Xf, n, sun, removed, 1e-3).reshape(H, W)
+        by_scene = ~shading.sun_visible(Xf, n, sun, cleaned, 1e-3).reshape(H, W)
+        # away from the shadows' edges (the rule blurs the luminance by 1 px)
+        core = cv2.erode((ground & by_box & ~by_proxy & ~by_scene).astype(np.uint8),
+                         np.ones((3, 3), np.uint8)) > 0
+        wall_shadow = ground & by_scene & ~by_box
+        far = ground & (np.hypot(X[..., 0] - 0.5, X[..., 1] - 0.5) > 4) & ~by_scene
+        got = shading.cast_shadow(shading.CastTask(
+            view, m, GROUND, cleaned, removed.vertices, sun, shading.CAST_MARGIN_M,
+            shading.CAST_HEIGHT_M, shading.CAST_RING_M, shading.CAST_CELL_M, shading.CONTACT_NEAR_M,
+            1e-3))
+        if got is None:
+            assert core.sum() < 10
+            continue
+        assert not (got & m).any()
+        assert not (got & wall_shadow).any() and not (got & far).any()
+        # only the box's shadow (and the blurred edge beside it)
+        near_box = cv2.dilate((ground & by_box).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        assert (got & ~near_box).sum() <= 0.02 * got.sum()
+        found_missed += int((got & core).sum())
+        n_missed += int(core.sum())
+    assert n_missed > 50
+    assert found_missed > 0.75 * n_missed, (found_missed, n_missed)

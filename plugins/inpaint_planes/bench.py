@@ -20,6 +20,7 @@ from .editor import Inpaint, InpaintParams
 from .proxyfill import Cleaning, clean_proxy
 from .reproject import Source, cleaned_depth, reproject_fill
 from .selection import dilate, layer_masks
+from .shading import Shadows
 
 #: the methods ``--methods`` may name: ours and the three baselines
 METHODS = ("planes", "telea", "patchmatch_per_view", "reprojection_only")
@@ -33,8 +34,8 @@ class InpaintBenchParams(mvframe.Params):
         "or the true mesh (for diagnosis only)")
     views: int = Field(0, ge=0, description="evaluate only the first N views (0: all)")
     methods: str = Field(",".join(METHODS), description="methods to run, comma-separated")
-    shadows: Literal["keep", "contact", "remove"] = Field(
-        "contact", description="the editor's --shadows for `planes` (the baselines keep "
+    shadows: Shadows = Field(
+        "auto", description="the editor's --shadows for `planes` (the baselines keep "
         "them)")
     cleaning: Cleaning = Field(
         "vote", description="the editor's --cleaning, for `planes` and for the cleaned "

@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -58,14 +57,14 @@ class InpaintParams(mvframe.Params):
                            "and the synthesised blue (Fig. 3.12)")
     patch_size: int = Field(7, ge=3, le=15, description="PatchMatch patch size (odd)")
     gamma: float = Field(10.0, ge=0, description="weight of the proxy distance in eq. 3.8")
-    shadows: Literal["keep", "contact", "remove"] = Field(
-        "contact", description="the removed objects' cast shadows and the sky they hid "
-        "from their surroundings: 'keep' leaves them, as chapter 3 does; 'contact' fills, "
-        "with the selection, the ground beside them darker than any shadow around it (the "
-        "black band under a car); 'remove' does that and undoes the rest in every view "
-        "through the proxy (needs the sun direction in the scene's lighting, and proxy "
-        "surface around the objects: it helps with accurate geometry and hurts on a sparse "
-        "reconstruction, docs/inpaint.md)")
+    shadows: shading.Shadows = Field(
+        "auto", description="the removed objects' cast shadows and the sky they hid from "
+        "their surroundings: 'keep' leaves them, as chapter 3 does; 'contact' fills, with "
+        "the selection, the ground beside them darker than any shadow around it (the black "
+        "band under a car); 'remove' does that, fills their cast shadow and undoes the rest "
+        "in every view through the proxy (needs the sun direction in the scene's "
+        "lighting); 'auto': 'remove' where the scene's lighting has a sun, 'contact' "
+        "otherwise (docs/inpaint.md)")
     cleaning: Cleaning = Field(
         "vote", description="how the proxy is cleaned of the removed objects (3.4.3.3): "
         "'visible' removes a vertex seen in a target and never outside one, as the thesis; "
@@ -123,6 +122,9 @@ class Inpaint(mvframe.Editor):
         t0 = time.perf_counter()
         if params.seed is None:  # the run's seed, as every other random draw of the run
             params = params.model_copy(update={"seed": ctx.seed})
+        if params.shadows == "auto":
+            params = params.model_copy(update={
+                "shadows": "remove" if scene.lighting.sun is not None else "contact"})
         masks = self._masks(scene, params, ctx)
         if not any(m.any() for m in masks.values()):
             raise mvframe.InputError("inpaint: the selection covers no pixel in any view")
@@ -142,14 +144,18 @@ class Inpaint(mvframe.Editor):
         shaded = self._shading(scene, out, params, masks, cleaned, removed, units, ctx)
         contact = self._contact(scene, out, params, masks, planes, cleaned, removed, shaded,
                                 units, ctx)
-        for vid, dark in (*shaded.fill.items(), *contact.items()):
-            # too dark to brighten, or the objects' contact shadow: filled with the rest
+        cast = self._cast(scene, out, params, masks, planes, cleaned, removed, shaded,
+                          units, ctx)
+        for vid, dark in (*shaded.fill.items(), *contact.items(), *cast.items()):
+            # too dark to brighten, or the objects' contact or cast shadow: filled with
+            # the rest
             masks[vid] = dark if masks.get(vid) is None else masks[vid] | dark
         cams = [v.camera for v in scene.views]
         order = clusters.camera_clusters(cams, params.cluster_size, params.seed)
         done: list[GroupResult] = []
         overlays = ctx.scratch("inpaint-overlays") if params.overlays else None
-        stats = {"seed": params.seed, "metres_per_unit": units.metres_per_unit,
+        stats = {"seed": params.seed, "shadows": params.shadows,
+                 "metres_per_unit": units.metres_per_unit,
                  "units_from": units.source,
                  "planes": len(planes), "lines": len(lines), "clusters": len(order),
                  "plane_draw_scores": None if scores is None else  # inf: nothing scored
@@ -157,6 +163,7 @@ class Inpaint(mvframe.Editor):
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0, "shadow_views": len(shaded.vids),
                  "contact_pixels": int(sum(d.sum() for d in contact.values())),
+                 "cast_pixels": int(sum(d.sum() for d in cast.values())),
                  "sun_sky_ratio": shaded.k.tolist() if shaded.k is not None else None}
         worker = ctx.worker()
         for members in order:
@@ -279,6 +286,28 @@ class Inpaint(mvframe.Editor):
             out.view(v) if v in shaded.vids else scene.view(v), masks[v], ground, cleaned,
             fp, units(shading.CONTACT_REACH_M), units(shading.CONTACT_NEAR_M)) for v in vids]
         res = ctx.map(shading.contact_shadow, tasks, label="inpaint contact shadows")
+        return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
+
+    def _cast(self, scene, out, params: InpaintParams, masks, planes: list[Plane],
+              cleaned, removed, shaded: _Shaded, units, ctx) -> dict[str, np.ndarray]:
+        """With ``--shadows remove``, each view's share of the removed objects' cast shadow
+        that their proxy misses (shading.cast_shadow), on the images as the shading stage
+        left them: pixels to add to the targets, in every view (a view may show the
+        shadow and not the object)."""
+        ground = next((p for p in planes if p.is_ground), None)
+        sun = scene.lighting.sun
+        if params.shadows != "remove" or sun is None or ground is None \
+                or not len(removed.faces):
+            return {}
+        d = np.asarray(sun.direction, float)
+        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        vids = [v.id for v in scene.views]
+        tasks = [shading.CastTask(
+            out.view(v) if v in shaded.vids else scene.view(v), masks.get(v), ground,
+            cleaned, removed.vertices, d, units(shading.CAST_MARGIN_M),
+            units(shading.CAST_HEIGHT_M), units(shading.CAST_RING_M), units(shading.CAST_CELL_M),
+            units(shading.CONTACT_NEAR_M), units(shading.OFFSET_M)) for v in vids]
+        res = ctx.map(shading.cast_shadow, tasks, label="inpaint cast shadows")
         return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
 
     def _planes(self, scene: mvframe.Scene, masks: dict[str, np.ndarray],

@@ -32,6 +32,7 @@ outside the masks (:func:`sun_sky_ratio`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -40,6 +41,10 @@ import mvframe
 
 from .planes import Plane
 from .resampling import masked_gaussian
+
+#: the editor's --shadows: what is done about the removed objects' shadows ('auto':
+#: 'remove' where the scene's lighting has a sun, 'contact' otherwise)
+Shadows = Literal["auto", "keep", "contact", "remove"]
 
 #: how far from the removed geometry the sky occlusion is recomputed, metres
 AO_REACH_M = 2.5
@@ -442,3 +447,169 @@ def contact_shadow(t: ContactTask) -> np.ndarray | None:
     keep[0] = False
     out = keep[labels]
     return out if out.any() else None
+
+
+# -- the removed objects' cast shadow, found in the images (with --shadows remove) ---------
+# The proxy of a removed object is what MVS made of it: often its lower part and one side.
+# Its sun rays then miss part of the shadow the object casts (on court32_rec about half of
+# the cast-shadow pixels outside the masks, docs/benchmarks.md session 24), and those
+# pixels, dark in every view that sees them, are lent to the hidden ground as they are.
+# The geometry says where to look: each removed vertex stands for a column from the ground
+# up to it, whose shadow is the segment from its foot to where its sun ray meets the
+# ground; the union of these segments, widened by a margin, is where the objects' shadow
+# can be. The images say which pixels: ground there that the object-free proxy lets the
+# sun reach, darker than a share of the sunlit ground around it. Those pixels join the
+# view's target and are filled with the rest.
+
+#: the region widened by this much around the columns' shadows, metres
+CAST_MARGIN_M = 0.3
+#: removed vertices up to this high above the ground make columns, metres
+CAST_HEIGHT_M = 4.0
+#: the reference: sunlit ground within this distance of the region (outside it), metres
+CAST_RING_M = 3.0
+#: a pixel of the region is the objects' shadow below this share of the reference
+CAST_RATIO = 0.6
+#: fewer reference pixels than this: no cast shadow is sought in the view
+CAST_MIN_RING = 200
+#: the region's grid cell, metres (coarser where the region would need over
+#: CAST_MAX_CELLS cells a side)
+CAST_CELL_M = 0.05
+CAST_MAX_CELLS = 4000
+
+
+@dataclass(frozen=True)
+class CastTask:
+    """One view's cast-shadow search, for the executor: the view (its image as the later
+    stages read it), its target (None: none), the ground plane, the cleaned proxy, the
+    removed objects' vertices, the sun direction and the lengths of the module's constants
+    (and the grid cell, the ground tolerance and the ray offset) in scene units."""
+
+    view: mvframe.View
+    mask: np.ndarray | None
+    ground: Plane
+    cleaned: mvframe.Proxy
+    removed: np.ndarray
+    sun: np.ndarray
+    margin: float
+    height: float
+    ring: float
+    cell: float
+    near: float
+    offset: float
+
+
+def cast_region(removed: np.ndarray, ground: Plane, side: float, sun: np.ndarray,
+                height: float, cell: float, pad: float):
+    """Where the removed vertices' columns cast their shadows on the ground plane: a grid
+    of ``cell`` in plane coordinates (rows along v, columns along u), ``pad`` beyond the
+    shadows (coarser where that would take over :data:`CAST_MAX_CELLS` a side). Returns
+    (origin (2,), cell, grid (R, C) bool) or None (no vertex, or the sun at or below the
+    ground's horizon). ``side``: +1 or -1, the side of the ground's normal the
+    cameras are on (above the ground)."""
+    n = side * ground.normal
+    dn = float(n @ sun)
+    if dn <= 1e-3 or not len(removed):
+        return None
+    h = side * ground.distance(removed)
+    sel = (h > 0) & (h <= height)
+    V, h = removed[sel], h[sel]
+    if not len(V):
+        return None
+    foot = ground.to_plane_coords(V - h[:, None] * n)
+    tip = ground.to_plane_coords(V - (h / dn)[:, None] * sun)
+    ends = np.concatenate([foot, tip])
+    origin = ends.min(0) - pad
+    span = ends.max(0) + pad - origin
+    cell = max(cell, float(span.max()) / CAST_MAX_CELLS)
+    shape = np.ceil(span / cell).astype(int) + 1
+    grid = np.zeros((shape[1], shape[0]), bool)
+    steps = int(np.ceil(np.max(np.linalg.norm(tip - foot, axis=1)) / cell)) + 1
+    t = np.linspace(0.0, 1.0, steps)
+    chunk = max(1, 2_000_000 // steps)  # segment points at a time: bounded memory
+    for a in range(0, len(V), chunk):
+        f, e = foot[a:a + chunk], tip[a:a + chunk]
+        pts = (f[:, None] + t[None, :, None] * (e - f)[:, None]).reshape(-1, 2)
+        ij = np.floor((pts - origin) / cell).astype(int)
+        grid[ij[:, 1], ij[:, 0]] = True
+    return origin, cell, grid
+
+
+def sun_past_objects(origins: np.ndarray, sun: np.ndarray, cleaned: mvframe.Proxy,
+                     removed: np.ndarray, near: float, offset: float,
+                     rounds: int = 3) -> np.ndarray:
+    """Whether each origin (N, 3) sees the sun past the cleaned proxy, where a hit within
+    ``near`` of a removed vertex (N, 3) does not count: the cleaning leaves a few of an
+    MVS object's faces, and their shadow is the object's. The ray goes on past such hits,
+    at most ``rounds`` times (then it counts as lit)."""
+    from scipy.spatial import cKDTree
+
+    lit = np.ones(len(origins), bool)
+    if not len(origins):
+        return lit
+    tree = cKDTree(removed) if len(removed) else None
+    o = np.asarray(origins, np.float64).copy()
+    todo = np.arange(len(o))
+    d = np.broadcast_to(sun, (len(o), 3))
+    for _ in range(rounds):
+        tt = cleaned.intersect(o[todo], d[todo]).t.astype(np.float64)
+        hit = np.isfinite(tt)
+        todo, tt = todo[hit], tt[hit]
+        if not len(todo):
+            break
+        X = o[todo] + tt[:, None] * d[todo]
+        close = np.zeros(len(todo), bool) if tree is None else \
+            np.isfinite(tree.query(X, distance_upper_bound=near)[0])
+        lit[todo[~close]] = False
+        todo = todo[close]
+        o[todo] = X[close] + offset * d[todo]
+    return lit
+
+
+def cast_shadow(t: CastTask) -> np.ndarray | None:
+    """The pixels (H, W) bool of the view, outside its target, that the module's cast rule
+    gives to the removed objects' shadow; None where there are none (or no reference)."""
+    cam, g = t.view.camera, t.ground
+    side = 1.0 if float(g.distance(np.asarray(cam.center, float))) >= 0 else -1.0
+    reg = cast_region(t.removed, g, side, t.sun, t.height, t.cell, t.margin + t.ring)
+    if reg is None:
+        return None
+    origin, cell, grid = reg
+    # distance (scene units) of every cell from the columns' shadows
+    dist = cv2.distanceTransform((~grid).astype(np.uint8), cv2.DIST_L2, 5) * cell
+    h, w = cam.height, cam.width
+    origin_r, dirs = cam.rays()
+    s = g.intersect_rays(origin_r, dirs)
+    depth = t.cleaned.render_depth(cam)
+    ok = np.isfinite(depth)
+    uv = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
+    X = cam.unproject(uv, np.where(ok, depth, 1.0))
+    ground = np.isfinite(s) & (~ok | (np.abs(g.distance(X)) < t.near))
+    if t.mask is not None:
+        ground &= ~t.mask
+    if not ground.any():
+        return None
+    rows, cols = np.nonzero(ground)
+    G = origin_r + s[rows, cols, None] * dirs[rows, cols]
+    ij = np.floor((g.to_plane_coords(G) - origin) / cell).astype(int)
+    inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < grid.shape[1]) & \
+        (ij[:, 1] < grid.shape[0])
+    d = np.full(len(rows), np.inf)
+    d[inside] = dist[ij[inside, 1], ij[inside, 0]]
+    near = d <= t.margin + t.ring
+    if not near.any():
+        return None
+    rows, cols, d = rows[near], cols[near], d[near]
+    P = np.where(ok[rows, cols, None], X[rows, cols], G[near])
+    lit = sun_past_objects(P + t.offset * side * g.normal, t.sun, t.cleaned, t.removed,
+                           t.margin, t.offset)
+    lum = cv2.GaussianBlur(mvframe.imageio.luminance(t.view.image()), (0, 0), 1.0)[rows, cols]
+    ring = lit & (d > t.margin)
+    if ring.sum() < CAST_MIN_RING:
+        return None
+    ref = float(np.median(lum[ring]))
+    dark = lit & (d <= t.margin) & (lum < CAST_RATIO * ref)
+    if not dark.any():
+        return None
+    out = np.zeros((h, w), bool)
+    out[rows[dark], cols[dark]] = True
+    return out
