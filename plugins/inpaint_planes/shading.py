@@ -405,6 +405,28 @@ def footprint(removed: mvframe.Proxy, ground: Plane, height: float) -> np.ndarra
     return ground.to_plane_coords(V[np.abs(ground.distance(V)) <= height])
 
 
+def _ground_pixels(cam: mvframe.Camera, g: Plane, cleaned: mvframe.Proxy,
+                   mask: np.ndarray | None, near: float):
+    """The view's pixels that see the ground: the ray meets the plane ``g`` and the cleaned
+    proxy's point is within ``near`` of it or missing, outside ``mask``. Returns (rows,
+    cols, G (N, 3) the rays' ground points, X (H, W, 3) the proxy points, ok (H, W) where
+    the proxy has one) or None (no such pixel); the contact and cast rules' shared start."""
+    h, w = cam.height, cam.width
+    origin, dirs = cam.rays()
+    s = g.intersect_rays(origin, dirs)  # inf where the ray misses the ground
+    depth = cleaned.render_depth(cam)
+    ok = np.isfinite(depth)
+    uv = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
+    X = cam.unproject(uv, np.where(ok, depth, 1.0))
+    ground = np.isfinite(s) & (~ok | (np.abs(g.distance(X)) < near))
+    if mask is not None:
+        ground &= ~mask
+    if not ground.any():
+        return None
+    rows, cols = np.nonzero(ground)
+    return rows, cols, origin + s[rows, cols, None] * dirs[rows, cols], X, ok
+
+
 def contact_shadow(t: ContactTask) -> np.ndarray | None:
     """The pixels (H, W) bool of the view, outside its target, that the module's contact
     rule gives to the removed objects; None where there are none (or no reference).
@@ -417,17 +439,10 @@ def contact_shadow(t: ContactTask) -> np.ndarray | None:
         return None
     cam, g = t.view.camera, t.ground
     h, w = cam.height, cam.width
-    origin, dirs = cam.rays()
-    s = g.intersect_rays(origin, dirs)  # inf where the ray misses the ground
-    depth = t.cleaned.render_depth(cam)
-    ok = np.isfinite(depth)
-    uv = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
-    X = cam.unproject(uv, np.where(ok, depth, 1.0))
-    ground = np.isfinite(s) & (~ok | (np.abs(g.distance(X)) < t.near)) & ~t.mask
-    if not ground.any():
+    gp = _ground_pixels(cam, g, t.cleaned, t.mask, t.near)
+    if gp is None:
         return None
-    rows, cols = np.nonzero(ground)
-    G = origin + s[rows, cols, None] * dirs[rows, cols]
+    rows, cols, G, _, ok = gp
     dist = cKDTree(t.footprint).query(g.to_plane_coords(G),
                                       distance_upper_bound=4 * t.reach)[0]
     lum = cv2.GaussianBlur(mvframe.imageio.luminance(t.view.image()), (0, 0), 2.0)[rows, cols]
@@ -577,19 +592,10 @@ def cast_shadow(t: CastTask) -> np.ndarray | None:
     # distance (scene units) of every cell from the columns' shadows
     dist = cv2.distanceTransform((~grid).astype(np.uint8), cv2.DIST_L2, 5) * cell
     h, w = cam.height, cam.width
-    origin_r, dirs = cam.rays()
-    s = g.intersect_rays(origin_r, dirs)
-    depth = t.cleaned.render_depth(cam)
-    ok = np.isfinite(depth)
-    uv = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
-    X = cam.unproject(uv, np.where(ok, depth, 1.0))
-    ground = np.isfinite(s) & (~ok | (np.abs(g.distance(X)) < t.near))
-    if t.mask is not None:
-        ground &= ~t.mask
-    if not ground.any():
+    gp = _ground_pixels(cam, g, t.cleaned, t.mask, t.near)
+    if gp is None:
         return None
-    rows, cols = np.nonzero(ground)
-    G = origin_r + s[rows, cols, None] * dirs[rows, cols]
+    rows, cols, G, X, ok = gp
     ij = np.floor((g.to_plane_coords(G) - origin) / cell).astype(int)
     inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < grid.shape[1]) & \
         (ij[:, 1] < grid.shape[0])
