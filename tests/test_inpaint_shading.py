@@ -1,6 +1,8 @@
 """inpaint --shadows remove: the removed objects' sky occlusion and cast shadow undone
 (plugins/inpaint_planes/shading.py) on analytic scenes."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -101,8 +103,9 @@ def test_sun_sky_ratio_recovers_k(tmp_path):
     ctx = RunContext(cache_dir=tmp_path / "cache")
     masks = layer_masks(scene, "remove")
     cleaned = submesh(scene.proxy, kept_faces(scene, masks, ctx))
-    est = shading.sun_sky_ratio(scene, masks, cleaned, sun, 1e-3, 0.0)
+    est, measured = shading.sun_sky_ratio(scene, masks, cleaned, sun, 1e-3, 0.0)
     np.testing.assert_allclose(est, k, rtol=0.2)
+    assert measured and shading.fill_trusted(est, measured)
 
 
 def test_view_gain_undoes_the_box_shadow_and_occlusion(tmp_path):
@@ -142,6 +145,18 @@ def test_view_gain_undoes_the_box_shadow_and_occlusion(tmp_path):
     np.testing.assert_allclose(G[far], 1.0, atol=0.02)
     np.testing.assert_allclose(G[masks["v1"]], 1.0)
     assert not over[masks["v1"]].any()
+    # the fill untrusted (the images do not bear out the proxy's sun shadows): the same
+    # gain, nothing filled
+    G2, over2 = shading.view_gain(view, masks["v1"], dataclasses.replace(light, fill=False))
+    np.testing.assert_array_equal(G2, G)
+    assert over.any() and not over2.any()
+
+
+def test_fill_trusted_needs_a_measured_sun_brighter_than_the_sky():
+    assert shading.fill_trusted(np.array([1.5, 1.0, 0.6]), True)
+    # street23_rec's (the sunlit ground per the proxy is in the shadow of unseen houses)
+    assert not shading.fill_trusted(np.array([0.28, 0.20, 1.0]), True)
+    assert not shading.fill_trusted(np.full(3, shading.DEFAULT_K), False)
 
 
 def test_inpaint_shadows_remove(tmp_path):

@@ -164,7 +164,8 @@ class Inpaint(mvframe.Editor):
                  "membrane_pixels": 0, "shadow_views": len(shaded.vids),
                  "contact_pixels": int(sum(d.sum() for d in contact.values())),
                  "cast_pixels": int(sum(d.sum() for d in cast.values())),
-                 "sun_sky_ratio": shaded.k.tolist() if shaded.k is not None else None}
+                 "sun_sky_ratio": shaded.k.tolist() if shaded.k is not None else None,
+                 "shadow_fill": shaded.trusted}
         worker = ctx.worker()
         for members in order:
             vids = [scene.views[i].id for i in members]
@@ -240,20 +241,23 @@ class Inpaint(mvframe.Editor):
         touched (the pixels to add to them are returned)."""
         sun = scene.lighting.sun
         if params.shadows != "remove" or sun is None or not len(removed.faces):
-            return _Shaded(set(), None)
+            return _Shaded(set(), None, None)
         d = np.asarray(sun.direction, float)
         offset = units(shading.OFFSET_M)
         samples = shading.sample_views(scene, cleaned)
         bounce = shading.bounce_ratio(scene, samples)
-        k = shading.sun_sky_ratio(scene, masks, cleaned, d, offset, bounce, samples,
-                                  seed=params.seed)
+        k, measured = shading.sun_sky_ratio(scene, masks, cleaned, d, offset, bounce,
+                                            samples, seed=params.seed)
         del samples
-        ctx.logger.info("inpaint: sun-to-sky ratio %s, surfaces-to-sky %.3f",
-                        np.round(k, 2).tolist(), bounce)
+        fill = shading.fill_trusted(k, measured)
+        ctx.logger.info("inpaint: sun-to-sky ratio %s%s, surfaces-to-sky %.3f%s",
+                        np.round(k, 2).tolist(), "" if measured else " (not measured)",
+                        bounce, "" if fill else ": the proxy's sun shadows do not explain "
+                        "the images; pixels are brightened, none filled by the model")
         light = shading.Correction(sun=d, k=k, cleaned=cleaned,
-                                 removed=removed, offset=offset,
-                                 reach=units(shading.AO_REACH_M), bounce=bounce)
-        done = _Shaded(set(), k)
+                                   removed=removed, offset=offset,
+                                   reach=units(shading.AO_REACH_M), bounce=bounce, fill=fill)
+        done = _Shaded(set(), k, fill)
         vids = [v.id for v in scene.views]
         step = _batch(ctx)
         tracker = ctx.progress.track("inpaint shadows", len(vids))
@@ -373,11 +377,13 @@ def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
 
 @dataclass(frozen=True)
 class _Shaded:
-    """The views whose images the shading stage corrected, its sun-to-sky ratio, and per
-    view the pixels too dark to correct, to be filled with the selection."""
+    """The views whose images the shading stage corrected, its sun-to-sky ratio, whether
+    it trusted its model to fill (None: the stage did not run), and per view the pixels too
+    dark to correct, to be filled with the selection."""
 
     vids: set[str]
     k: np.ndarray | None
+    trusted: bool | None
     fill: dict[str, np.ndarray] = field(default_factory=dict)
 
 

@@ -27,6 +27,15 @@ removing an occluder only adds light. Where G would exceed :data:`FILL_GAIN`, th
 took too much of the light for the correction to be trusted, and the pixel is filled with
 the selection instead. k is estimated once per scene from sunlit and shadowed ground
 outside the masks (:func:`sun_sky_ratio`).
+
+The fill is only as good as the proxy's picture of the scene's light, and k tests it: where
+the ground the proxy lets the sun reach is hardly brighter than the ground it shades (k
+below :data:`TRUST_K` in luminance, or not measurable), something the proxy lacks shades
+the scene (street23_rec: the road lies in the shadow of houses behind the cameras, which no
+view shows, and the proxy lets the sun through them), the object's predicted shadow falls
+on ground the sun does not reach anyway, and filling it takes good sources from the fill
+(docs/benchmarks.md, issue 6, session 25). There G is applied, clipped, and nothing is
+filled.
 """
 
 from __future__ import annotations
@@ -58,6 +67,9 @@ OFFSET_M = 0.02
 MAX_GAIN = 4.0
 #: pixels the model would brighten more than this are filled with the selection instead
 FILL_GAIN = 1.5
+#: ... only where the sun-to-sky ratio measured from the images is at least this (in
+#: luminance): the sun, where the proxy says it reaches, brighter than the sky
+TRUST_K = 1.0
 #: sun-to-sky ratio where the scene shows no sunlit and shadowed ground to measure it
 DEFAULT_K = 3.0
 #: surfaces-to-sky radiance ratio where the views show too little sky to measure it
@@ -140,6 +152,7 @@ class Correction:
     offset: float
     reach: float
     bounce: float
+    fill: bool = True  # whether pixels over FILL_GAIN are filled (else only brightened)
 
 
 def _view_points(cleaned: mvframe.Proxy, cam: mvframe.Camera):
@@ -196,13 +209,14 @@ def bounce_ratio(scene: mvframe.Scene, samples: list[ViewSample]) -> float:
 def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: mvframe.Proxy,
                   sun: np.ndarray, offset: float, bounce: float,
                   samples: list[ViewSample] | None = None, per_view: int = 1500,
-                  seed: int = 0) -> np.ndarray:
+                  seed: int = 0) -> tuple[np.ndarray, bool]:
     """k of the module's model, per channel, from the ground of the sampled views
     (:func:`sample_views`, made here if not given): a sample of ``per_view`` pixels outside
     the masks whose cleaned-proxy normal is within 25 degrees of up, sunlit ones
     (c > 0.3) against shadowed ones. Both sets have the same albedos on the whole, so k is
     where median(I / (k c + E)) over the sunlit equals median(I / E) over the shadowed
-    (bisection; monotone in k). :data:`DEFAULT_K` where either set has under 100 pixels."""
+    (bisection; monotone in k). Returns k and whether it was measured: :data:`DEFAULT_K`
+    and False where either set has under 100 pixels."""
     rng = np.random.default_rng(seed)
     up = np.asarray(scene.up, float) / np.linalg.norm(scene.up)
     if samples is None:
@@ -225,12 +239,12 @@ def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: m
         V, _ = sky_light(P, Nn, cleaned, None, offset, bounce, n_rays=48, seed=seed)
         I_all.append(img), c_all.append(c), V_all.append(V), s_all.append(s)
     if not I_all:
-        return np.full(3, DEFAULT_K)
+        return np.full(3, DEFAULT_K), False
     img, c, V, s = (np.concatenate(a) for a in (I_all, c_all, V_all, s_all))
     lit = s & (c > 0.3) & (V > 0.05)
     sh = ~s & (V > 0.05)
     if lit.sum() < 100 or sh.sum() < 100:
-        return np.full(3, DEFAULT_K)
+        return np.full(3, DEFAULT_K), False
     k = np.empty(3)
     for ch in range(3):
         target = np.median(img[sh, ch] / V[sh])
@@ -242,15 +256,23 @@ def sun_sky_ratio(scene: mvframe.Scene, masks: dict[str, np.ndarray], cleaned: m
             else:
                 hi = mid
         k[ch] = 0.5 * (lo + hi)
-    return k
+    return k, True
+
+
+def fill_trusted(k: np.ndarray, measured: bool) -> bool:
+    """Whether the model's fill (:data:`FILL_GAIN`) may be used with the sun-to-sky ratio
+    ``k`` (per channel; ``measured``: from the images, not :data:`DEFAULT_K`): the module's
+    docstring."""
+    return measured and float(mvframe.imageio.luminance(np.asarray(k, np.float32))) >= TRUST_K
 
 
 def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Correction,
               seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
     """The gain G (H, W, 3) of the module's model for one view, and where it would exceed
     :data:`FILL_GAIN` (H, W) bool: there the object took too much of the light (the road
-    seen under a car) for the correction to be trusted, and the pixels are better filled.
-    None where G is 1 everywhere (no removed geometry near anything the view sees)."""
+    seen under a car) for the correction to be trusted, and the pixels are better filled
+    (none with ``light.fill`` False). None where G is 1 everywhere (no removed geometry
+    near anything the view sees)."""
     cam = view.camera
     X, N, ok = _view_points(light.cleaned, cam)
     h, w = ok.shape
@@ -314,7 +336,8 @@ def view_gain(view: mvframe.View, mask: np.ndarray | None, light: Correction,
     den = k * (so * c)[:, None] + Vo[:, None]
     g = num / np.maximum(den, 1e-3)
     over = np.zeros(h * w, bool)
-    over[zi] = g.max(axis=1) > FILL_GAIN
+    if light.fill:
+        over[zi] = g.max(axis=1) > FILL_GAIN
     G = np.ones((h * w, 3))
     G[zi] = np.clip(g, 1.0, MAX_GAIN)
     G = G.reshape(h, w, 3)
