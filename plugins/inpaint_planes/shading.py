@@ -32,8 +32,8 @@ The fill is only as good as the proxy's picture of the scene's light, and k test
 the ground the proxy lets the sun reach is hardly brighter than the ground it shades (k
 below :data:`TRUST_K` in luminance, or not measurable), something the proxy lacks shades
 the scene (street23_rec: the road lies in the shadow of houses behind the cameras, which no
-view shows, and the proxy lets the sun through them), the object's predicted shadow falls
-on ground the sun does not reach anyway, and filling it takes good sources from the fill
+view shows, and the proxy lets the sun through them): the object's predicted shadow falls
+on ground the sun does not reach anyway, and the fill there cost about 1 dB
 (docs/benchmarks.md, issue 6, session 25). There G is applied, clipped, and nothing is
 filled.
 """
