@@ -303,8 +303,7 @@ class Inpaint(mvframe.Editor):
         if params.shadows != "remove" or sun is None or ground is None \
                 or not len(removed.faces):
             return {}
-        d = np.asarray(sun.direction, float)
-        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        d = np.asarray(sun.direction, float)  # a unit vector (the scene's Sun checks it)
         vids = [v.id for v in scene.views]
         tasks = [shading.CastTask(
             out.view(v) if v in shaded.vids else scene.view(v), masks.get(v), ground,
