@@ -106,6 +106,26 @@ def test_no_output_activation():
     assert float(out["refined_src"].min()) > 1.0
 
 
+def test_gain_head_output_is_gain_times_input_plus_offset(tmp_path):
+    model = _net(gain_head=True)
+    assert model.relight.head.out_channels == 12
+    x = _inputs()
+    with torch.no_grad():
+        model.relight.head.weight.zero_()
+        model.relight.head.bias.copy_(torch.tensor(
+            [np.log(0.5)] * 3 + [0.1] * 3 + [np.log(2.0)] * 3 + [0.0] * 3))
+        out = _call(model, x)
+    assert torch.allclose(out["relit"], 0.5 * x["image"] + 0.1, atol=1e-6)
+    assert torch.allclose(out["cloudy"], 2.0 * x["image"], atol=1e-6)
+    # a file written without the flag is the offset head
+    path = tmp_path / "w.safetensors"
+    N.save_weights(model, path)
+    assert N.load_weights(path)[0].config.gain_head
+    d = _net().config.to_dict()
+    del d["gain_head"]
+    assert not N.NetConfig.from_dict(d).gain_head
+
+
 def test_cloudiness_blend_and_blur():
     model = _net()
     x = _inputs()
@@ -427,3 +447,4 @@ def test_trainer_rejects_bad_out(tmp_path, monkeypatch):
     with pytest.raises(InputError, match="safetensors"):
         tr.train(_params(tmp_path / "w.pt"),
                  RunContext.create(executor="serial", threads=1, quiet=True))
+

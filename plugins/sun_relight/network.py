@@ -10,7 +10,7 @@ targets are clipped to 2).
 The last conv of each residual branch and the output conv are He-initialised then scaled
 by 0.1, so the shortcuts dominate at the start.
 
-Four choices beyond the thesis, all for training on a CPU in an hour:
+Five choices beyond the thesis, for training on a CPU in an hour:
 
 - LeakyReLU instead of ReLU: with plain ReLU the 8-channel last layer of the target
   refiner died within 1 200 steps (0 % active units, gradient 350x smaller than the
@@ -26,7 +26,18 @@ Four choices beyond the thesis, all for training on a CPU in an hour:
   both the relit and the cloudy output). Identity is then the starting point, and the
   loss falls within the first hundred steps instead of the first thousands;
 - 5x5 / 3x3 stem and output convs instead of 7x7: at full resolution with few channels
-  they were a third of the step time.
+  they were a third of the step time;
+- the gain head (``gain_head``, the trainer's default since session 26): the relighting
+  net's outputs are read as a per-pixel gain on the input and an offset,
+  ``relit = image * exp(g) + a`` (likewise the cloudy output), instead of the offset alone.
+  A diffuse surface relit is its input times a ratio of irradiances, in linear light and
+  in the gamma encoding alike; with the offset alone the net has to learn that ratio times
+  the albedo. Three seeds of the 500-step ``full`` model, mean L1 over the five held-out
+  scenes: 0.136 / 0.142 / 0.141 with the gain head, 0.129 / 0.140 / 0.162 without: the
+  seeds' spread 5x smaller. What the seed moved was the light level: on held-out views
+  the offset-head models came out too bright, by up to +0.15 on a scene's average
+  (display values), most of it in the new shadows (docs/benchmarks.md, issue 7, session
+  26). Files written without the flag are the offset head (the shipped weights are).
 
 **Sizes.** The thesis used 64 channels for the relighting net and 16 for the refiners, 9
 residual blocks, 256x256 crops, 3-4 days on a GTX 1080 Ti. Defaults here: relighting
@@ -93,6 +104,7 @@ class NetConfig:
     no_refinement: bool = False
     grey_shadows: bool = False
     no_buffers: bool = False
+    gain_head: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -112,7 +124,7 @@ class NetConfig:
 
     @classmethod
     def for_ablation(cls, ablation: str, illum_channels: int,
-                     illum_names: tuple[str, ...] = (), **sizes: int) -> NetConfig:
+                     illum_names: tuple[str, ...] = (), **sizes: Any) -> NetConfig:
         """The config of ``ablation`` (none, no_refinement, grey_shadows, no_buffers,
         no_augmentation: the last is a data flag and gives the full network)."""
         flags = {"none": {}, "no_augmentation": {}, "no_refinement": {"no_refinement": True},
@@ -236,7 +248,8 @@ class SunRelightNet(nn.Module):
             self.refine_tgt = ResnetGenerator(config.refiner_in, 1, config.refine_channels,
                                               config.refine_blocks,
                                               slope=config.negative_slope)
-        self.relight = ResnetGenerator(config.relight_in, 6, config.relight_channels,
+        self.relight = ResnetGenerator(config.relight_in, 12 if config.gain_head else 6,
+                                       config.relight_channels,
                                        config.relight_blocks, slope=config.negative_slope)
 
     def _refine(self, net: nn.Module, mask: torch.Tensor, rgb: torch.Tensor | None,
@@ -274,8 +287,12 @@ class SunRelightNet(nn.Module):
             parts.append(illumination)
         parts += [m_src, m_tgt]
         y = self.relight(torch.cat(parts, 1))
-        relit = image + y[:, :3]
-        cloudy = image + y[:, 3:]
+        if cfg.gain_head:  # a gain on the input and an offset, for each output
+            relit = image * torch.exp(y[:, 0:3].clamp(-8.0, 8.0)) + y[:, 3:6]
+            cloudy = image * torch.exp(y[:, 6:9].clamp(-8.0, 8.0)) + y[:, 9:12]
+        else:
+            relit = image + y[:, :3]
+            cloudy = image + y[:, 3:]
         out = relit if c == 0 else relit * (1 - c) + cloudy * c
         return {"refined_src": r_src, "refined_tgt": r_tgt, "relit": relit,
                 "cloudy": cloudy, "output": out}

@@ -55,6 +55,9 @@ class SunRelightParams(Params):
     relight_blocks: int = Field(4, ge=1, le=16, description="relighting ResNet residual blocks.")
     refine_channels: int = Field(8, ge=2, le=64, description="refiner ResNet width.")
     refine_blocks: int = Field(2, ge=1, le=16, description="refiner ResNet residual blocks.")
+    gain_head: bool = Field(True, description="the relighting net's outputs as a gain on "
+                            "the input image and an offset (network.py); --no-gain-head: an "
+                            "offset alone, as the shipped weights.")
     colour_suns: int = Field(3, ge=1, le=64, description="source suns whose RGB shadow "
                              "colours are precomputed (thesis: 5).")
     holdout: list[str] = Field(default_factory=list, description="scene names or synth seeds "

@@ -121,7 +121,8 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
     cfg = NetConfig.for_ablation(
         params.ablation, len(D.illumination_channels()), D.illumination_channels(),
         relight_channels=params.relight_channels, relight_blocks=params.relight_blocks,
-        refine_channels=params.refine_channels, refine_blocks=params.refine_blocks)
+        refine_channels=params.refine_channels, refine_blocks=params.refine_blocks,
+        gain_head=params.gain_head)
     t0 = time.monotonic()
     td = trainer.prepare_data(params, cfg, cache_root, ctx)
     scenes = td.scenes
