@@ -117,7 +117,7 @@ def test_gain_head_output_is_gain_times_input_plus_offset(tmp_path):
         out = _call(model, x)
     assert torch.allclose(out["relit"], 0.5 * x["image"] + 0.1, atol=1e-6)
     assert torch.allclose(out["cloudy"], 2.0 * x["image"], atol=1e-6)
-    # a file written without the flag is the offset head
+    # the flag travels in the weights file; a config without it is the offset head
     path = tmp_path / "w.safetensors"
     N.save_weights(model, path)
     assert N.load_weights(path)[0].config.gain_head
@@ -447,4 +447,3 @@ def test_trainer_rejects_bad_out(tmp_path, monkeypatch):
     with pytest.raises(InputError, match="safetensors"):
         tr.train(_params(tmp_path / "w.pt"),
                  RunContext.create(executor="serial", threads=1, quiet=True))
-

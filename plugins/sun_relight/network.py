@@ -29,7 +29,8 @@ Five choices beyond the thesis, for training on a CPU in an hour:
   they were a third of the step time;
 - the gain head (``gain_head``, the trainer's default since session 26): the relighting
   net's outputs are read as a per-pixel gain on the input and an offset,
-  ``relit = image * exp(g) + a`` (likewise the cloudy output), instead of the offset alone.
+  ``relit = image * exp(g) + a`` (g clamped to [-8, 8]; likewise the cloudy output),
+  instead of the offset alone.
   A diffuse surface relit is its input times a ratio of irradiances, in linear light and
   in the gamma encoding alike; with the offset alone the net has to learn that ratio times
   the albedo. Three seeds of the 500-step ``full`` model, mean L1 over the five held-out
