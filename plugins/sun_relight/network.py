@@ -37,8 +37,8 @@ Five choices beyond the thesis, for training on a CPU in an hour:
   scenes: 0.136 / 0.142 / 0.141 with the gain head, 0.129 / 0.140 / 0.162 without: the
   seeds' spread 5x smaller. What the seed moved was the light level: on held-out views
   the offset-head models came out too bright, by up to +0.15 on a scene's average
-  (display values), most of it in the new shadows (docs/benchmarks.md, issue 7, session
-  26). Files written without the flag are the offset head (the shipped weights are).
+  (display values), on eval904 most of it in the new shadows (docs/benchmarks.md, issue
+  7, session 26). Files written without the flag are the offset head (the shipped weights are).
 
 **Sizes.** The thesis used 64 channels for the relighting net and 16 for the refiners, 9
 residual blocks, 256x256 crops, 3-4 days on a GTX 1080 Ti. Defaults here: relighting
@@ -263,6 +263,14 @@ class SunRelightNet(nn.Module):
         parts.append(image)
         return mask + net(torch.cat(parts, 1))
 
+    def _read(self, image: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """One output from its share of the relighting net's channels: the input plus an
+        offset (3 channels), or with ``gain_head`` the input times exp(gain) plus an
+        offset (3 + 3)."""
+        if not self.config.gain_head:
+            return image + y
+        return image * torch.exp(y[:, :3].clamp(-8.0, 8.0)) + y[:, 3:]
+
     def forward(self, image: torch.Tensor, illumination: torch.Tensor | None,
                 shadow_src: torch.Tensor, shadow_tgt: torch.Tensor,
                 rgb_shadow_src: torch.Tensor | None = None,
@@ -288,12 +296,7 @@ class SunRelightNet(nn.Module):
             parts.append(illumination)
         parts += [m_src, m_tgt]
         y = self.relight(torch.cat(parts, 1))
-        if cfg.gain_head:  # a gain on the input and an offset, for each output
-            relit = image * torch.exp(y[:, 0:3].clamp(-8.0, 8.0)) + y[:, 3:6]
-            cloudy = image * torch.exp(y[:, 6:9].clamp(-8.0, 8.0)) + y[:, 9:12]
-        else:
-            relit = image + y[:, :3]
-            cloudy = image + y[:, 3:]
+        relit, cloudy = (self._read(image, part) for part in y.chunk(2, dim=1))
         out = relit if c == 0 else relit * (1 - c) + cloudy * c
         return {"refined_src": r_src, "refined_tgt": r_tgt, "relit": relit,
                 "cloudy": cloudy, "output": out}
