@@ -398,7 +398,9 @@ def test_auto_source_sun_recovers_known_sun(tmp_path, ctx):
             for k, a in enumerate(np.radians([200, 250, 300, 340]))]
     imgs = [lambert_render(proxy, albedo, c, sun_true) for c in cams]
     s = make_scene(tmp_path / "auto", proxy, cams, imgs)
-    est = E.estimate_source_sun(s, ctx, width=96)
+    # the log-luminance cue: the shadow detector is trained on rendered streets, not on
+    # this analytic scene (its cue is tested in test_relight_detector.py)
+    est = E.estimate_source_sun(s, ctx, width=96, cue="luminance")
     err = S.angle_between_deg(est.direction, sun_true)
     assert err < 10.0, (err, est)
     assert est.seconds < 20 and est.evaluations > 50

@@ -1,7 +1,9 @@
 """``mvframe bench relight``: relit views of a held-out synthetic scene against the truth
 rendered at the target sun (thesis 4.5.4-4.5.5, Table 4.1): the full model and its four
 ablations (trained by the same command with the same budget), the shipped weights, and
-the baselines ``identity`` (the input unchanged) and ``proxy_shadows``."""
+the baselines ``identity`` (the input unchanged) and ``proxy_shadows``; and the angular
+error of ``--source-sun auto`` with its shadow detector (``source_sun_error_deg``) and with
+the log-luminance cue it replaced (``source_sun_error_luminance_deg``)."""
 
 from __future__ import annotations
 
@@ -141,9 +143,13 @@ class RelightBenchmark(mvframe.Benchmark):
         est = estimate_source_sun(scene, ctx)
         t_est = time.perf_counter() - t0
         err = angle_between_deg(est.direction, src)
+        # the first cue, log luminance, as the baseline of the shadow detector's
+        lum = estimate_source_sun(scene, ctx, cue="luminance")
+        err_lum = angle_between_deg(lum.direction, src)
         for k in results:
             if k not in ("identity", "proxy_shadows"):
                 results[k]["source_sun_error_deg"] = err
+                results[k]["source_sun_error_luminance_deg"] = err_lum
         size = f"{views[0].camera.width}x{views[0].camera.height}"
         out = {"scene": str(scene_path), "ours": ours, "results": results,
                "views": [v.id for v in views], "targets": [t["name"] for t in targets],

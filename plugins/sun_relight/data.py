@@ -345,15 +345,21 @@ class TrainingData:
     clip 1), ``illumination`` (13), ``shadow_src``/``shadow_tgt`` (1, proxy),
     ``rgb_shadow_src``/``rgb_shadow_tgt`` (5, colours developed like the image),
     ``target`` (3, clip 2), ``cloudy`` (3, clip 2), ``gt_src``/``gt_tgt`` (1, truth).
-    ``batch(rng, n)`` stacks n samples into NCHW float32 tensors."""
+    ``batch(rng, n)`` stacks n samples into NCHW float32 tensors. ``keys``: the entries
+    made (the shadow detector's trainer needs ``image`` and ``gt_src`` alone); the random
+    draws are the same whatever they are."""
 
     def __init__(self, scenes: list[SceneCache], crop: int = 128, augment: bool = True,
-                 rgb_shadows: bool = True):
+                 rgb_shadows: bool = True, keys: tuple[str, ...] = SAMPLE_KEYS):
         if not scenes:
             raise InputError("no training scenes")
         self.scenes = scenes
         self.augment = augment
         self.rgb_shadows = rgb_shadows
+        unknown = set(keys) - set(SAMPLE_KEYS)
+        if unknown:
+            raise ValueError(f"unknown sample keys {sorted(unknown)}")
+        self.keys = tuple(keys)
         self.crop = int(min([crop] + [min(s.meta["size"]) for s in scenes]))
         self.items = [(i, vid) for i, s in enumerate(scenes) for vid in s.view_ids]
         self.cams = [{v.id: v.camera for v in s.scene.views} for s in scenes]
@@ -378,36 +384,49 @@ class TrainingData:
         p = csuns[nearest_sun(suns[csuns], suns[s])]  # nearest precomputed source sun
 
         with np.load(sc.cache / f"{vid}.npz") as z:
-            def get(name: str) -> np.ndarray:
-                return z[name][win].astype(np.float32)
+            members: dict[str, np.ndarray] = {}
 
-            sky = get(f"sky{j}")
-            out = {"image": develop(composite(get(f"sun{s}"), sky, aug), aug, 1.0),
-                   "target": develop(composite(get(f"sun{t}"), sky, aug), aug, 2.0),
-                   "cloudy": develop(get("cloudy") * np.float32(meta["cloudy_scale"]), aug,
-                                     2.0),
-                   "gt_src": get(f"gt{s}")[..., None], "gt_tgt": get(f"gt{t}")[..., None],
-                   "shadow_src": get(f"proxy{s}")[..., None],
-                   "shadow_tgt": get(f"proxy{t}")[..., None]}
-            for key, k in (("src", s), ("tgt", t)):
-                if self.rgb_shadows:
-                    col = develop(composite(get(f"rgb{k}_s{p}"), get(f"rgb{k}_y{j}"), aug),
-                                  aug, 1.0)
-                    out[f"rgb_shadow_{key}"] = np.concatenate([col, get(f"rgbgeo{k}")], -1)
-                else:  # buffers' grey_shadows convention: the mask in all 5 channels
-                    out[f"rgb_shadow_{key}"] = np.repeat(out[f"shadow_{key}"], 5, axis=-1)
+            def get(name: str) -> np.ndarray:
+                if name not in members:  # an npz member is decompressed whole, once
+                    members[name] = z[name]
+                return members[name][win].astype(np.float32)
+
+            def rgb_shadow(k: int) -> np.ndarray:
+                if not self.rgb_shadows:  # buffers' grey_shadows convention: the mask x 5
+                    return np.repeat(get(f"proxy{k}")[..., None], 5, axis=-1)
+                col = develop(composite(get(f"rgb{k}_s{p}"), get(f"rgb{k}_y{j}"), aug),
+                              aug, 1.0)
+                return np.concatenate([col, get(f"rgbgeo{k}")], -1)
+
+            make = {
+                "image": lambda: develop(composite(get(f"sun{s}"), get(f"sky{j}"), aug),
+                                         aug, 1.0),
+                "target": lambda: develop(composite(get(f"sun{t}"), get(f"sky{j}"), aug),
+                                          aug, 2.0),
+                "cloudy": lambda: develop(get("cloudy") * np.float32(meta["cloudy_scale"]),
+                                          aug, 2.0),
+                "gt_src": lambda: get(f"gt{s}")[..., None],
+                "gt_tgt": lambda: get(f"gt{t}")[..., None],
+                "shadow_src": lambda: get(f"proxy{s}")[..., None],
+                "shadow_tgt": lambda: get(f"proxy{t}")[..., None],
+                "rgb_shadow_src": lambda: rgb_shadow(s),
+                "rgb_shadow_tgt": lambda: rgb_shadow(t)}
+            # only what is asked for is read
+            out = {k: make[k]() for k in self.keys if k in make}
+            if "illumination" not in self.keys:
+                return out
             g = get("geom")
         cam = self.cams[si][vid]
         g[..., 0:3] += cam.center.astype(np.float32)
         ccam = _CropCamera(np.asarray(cam.R), cam.center, c, c)
         out["illumination"] = B.illumination_buffers(ccam, g, suns[s], suns[t],
                                                      np.asarray(meta["up"]))
-        return out
+        return {k: out[k] for k in self.keys}
 
     def batch(self, rng: np.random.Generator, n: int) -> dict[str, torch.Tensor]:
         samples = [self.sample(rng) for _ in range(n)]
         return {k: torch.from_numpy(np.ascontiguousarray(
-            np.stack([s[k] for s in samples]).transpose(0, 3, 1, 2))) for k in SAMPLE_KEYS}
+            np.stack([s[k] for s in samples]).transpose(0, 3, 1, 2))) for k in self.keys}
 
 
 def illumination_channels() -> tuple[str, ...]:

@@ -35,8 +35,8 @@ class RelightParams(mvframe.Params):
     cloudiness: float = Field(0.0, ge=0, le=1, description="0 sunny ... 1 overcast (4.5.6.1)")
     view: str | None = Field(None, description="relight only this view (default: all)")
     source_sun: str | None = Field(None, description="the captured sun: AZ,EL, or 'auto' to "
-                                   "estimate it from the shadows (default: the scene's "
-                                   "lighting.sun)")
+                                   "estimate it from the shadows the shipped shadow "
+                                   "detector finds (default: the scene's lighting.sun)")
     source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
                                            "point and its shadow: X,Y,Z:X,Y,Z (proxy frame)")
     weights: str | None = Field(None, description="network weights (.safetensors; default: "

@@ -6,18 +6,23 @@ dark regions of the images.
 
 Criterion. For a few views spread over the capture (``max_views``, default 6), the proxy
 points of a regular subsample of pixels (about ``width`` columns, from the cached
-:class:`~mvframe_sun_relight.buffers.ViewGeometryBuffer`) and the block-averaged log
-luminance of the image at those pixels are taken once. For a candidate sun direction d
+:class:`~mvframe_sun_relight.buffers.ViewGeometryBuffer`) and an image cue at those pixels,
+block-averaged, are taken once. The cue (``cue``) is by default the shadow detector's
+probability that the pixel is sunlit (:mod:`~mvframe_sun_relight.detector`, trained on the
+synthetic scenes' true shadow masks); ``cue="luminance"`` is the log luminance, the first
+cue, in which albedo texture is as strong as the shadows (the detector's docstring says
+what it changed). For a candidate sun direction d
 each point gets its predicted direct sunlight ``V(d) * max(0, n . d)``: V in {0, 1} the
 sun visibility exactly as in the shadow masks (cast and attached shadows), times the
 Lambertian cosine (``lambert=False``: V alone). The score of a view is the correlation,
-over the pixels with geometry, between that prediction and the log luminance, both
+over the pixels with geometry, between that prediction and the cue, both
 **high-passed** (minus their local mean in a Gaussian window of ``sigma`` subsampled
 pixels, normalised over the pixels with geometry), each pixel weighted by the proxy's MVS
 confidence (``use_confidence``): comparing each pixel with its neighbourhood rather than
 with the whole image makes the score insensitive to albedo that varies slowly or per
-surface, the log makes it insensitive to exposure and to the sun's intensity (a shadow
-is a ratio), and the correlation is scale-free, so views weigh equally. The score of d is
+surface, the detector (trained under random exposure, white balance and gamma) or the
+log (a shadow is a ratio) make it insensitive to exposure and to the sun's intensity,
+and the correlation is scale-free, so views weigh equally. The score of d is
 the mean over views; a prediction that explains nothing scores 0.
 
 ``segments > 0`` (not the default) takes the high-pass within each of up to that many
@@ -45,6 +50,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -171,26 +177,43 @@ def orientation_segments(normals: np.ndarray, valid: np.ndarray, k: int = 6,
     return seg
 
 
+def _cue(view: View, rows: int, cols: int, s: int, valid: np.ndarray, detector) -> np.ndarray:
+    """The image cue (rows, cols) that a candidate sun's prediction is correlated with:
+    the block-averaged log luminance, or with ``detector`` its probability that the pixel
+    is sunlit (detector.py), both at the s x s blocks of the subsampled grid."""
+    import cv2
+
+    img = view.image()
+    if detector is None:
+        lum = imageio.luminance(img[: rows * s, : cols * s]).reshape(rows, s, cols, s)
+        lum = lum.mean(axis=(1, 3))
+        floor = max(float(np.percentile(lum[valid], 1)) * 0.5, 1e-6)
+        return np.log(np.maximum(lum, floor))
+    from .detector import lit_probability
+
+    h, w = img.shape[:2]
+    p = lit_probability(detector, img)
+    if p.shape != (h, w):
+        p = cv2.resize(p, (w, h), interpolation=cv2.INTER_LINEAR)
+    return p[: rows * s, : cols * s].reshape(rows, s, cols, s).mean(axis=(1, 3))
+
+
 def _samples(scene: Scene, view: View, ctx: RunContext, width: int, sigma: float,
              use_confidence: bool = True, segments: int = 0,
-             segment_angle: float = 25.0) -> _Samples | None:
+             segment_angle: float = 25.0, detector=None) -> _Samples | None:
     g = ctx.buffers().get(ViewGeometryBuffer, scene, view).data
     h, w = g.shape[:2]
     s = max(1, w // max(width, 1))
     rows, cols = h // s, w // s
     if rows < 2 or cols < 2:
         return None
-    img = view.image()[: rows * s, : cols * s]
-    lum = imageio.luminance(img).reshape(rows, s, cols, s).mean(axis=(1, 3))
     sub = g[s // 2: rows * s: s, s // 2: cols * s: s][:rows, :cols]
     valid = sub[..., 8] > 0
     if valid.sum() < 16:
         return None
     seg = orientation_segments(sub[..., 3:6], valid, segments, segment_angle)
-    floor = max(float(np.percentile(lum[valid], 1)) * 0.5, 1e-6)
-    loglum = np.log(np.maximum(lum, floor))
     parts = _segment_parts(seg, sigma)
-    hp = _highpass(loglum, seg, sigma, parts)
+    hp = _highpass(_cue(view, rows, cols, s, valid, detector), seg, sigma, parts)
     idx = np.flatnonzero(valid.reshape(-1))
     flat = sub.reshape(-1, sub.shape[-1])[idx]
     wt = np.clip(flat[:, 7].astype(np.float64), 0, None) if use_confidence else \
@@ -253,21 +276,31 @@ def estimate_source_sun(scene: Scene, ctx: RunContext, *, views: list[View] | No
                         coarse: int = 160, starts: int = 3, min_elevation: float = 3.0,
                         offset: float = DEFAULT_OFFSET, lambert: bool = True,
                         use_confidence: bool = True, segments: int = 0,
-                        segment_angle: float = 25.0) -> SunEstimate:
+                        segment_angle: float = 25.0, cue: str = "detector",
+                        detector_weights: str | Path | None = None) -> SunEstimate:
     """Estimate the source sun of ``scene`` (criterion and search in the module docstring).
 
     ``width``: subsampled columns per view; ``sigma``: high-pass window in subsampled
     pixels (0: no high-pass, plain correlation); ``segments``, ``segment_angle``: the
     surface orientations the high-pass keeps to (:func:`orientation_segments`; 0: none);
-    ``offset``: shadow-ray offset relative to the scene extent. InputError when no view
-    has enough geometry and contrast."""
+    ``offset``: shadow-ray offset relative to the scene extent; ``cue``: ``detector``
+    (the shadow detector's lit probability, weights ``detector_weights``, default the
+    shipped file) or ``luminance`` (log luminance). InputError when no view has enough
+    geometry and contrast, or the detector's weights are missing or damaged."""
     t0 = time.perf_counter()
     _require_proxy(scene)
+    if cue not in ("detector", "luminance"):
+        raise ValueError(f"cue: detector or luminance, got {cue!r}")
+    detector = None
+    if cue == "detector":
+        from .detector import SHIPPED_DETECTOR, load_detector  # torch: on use
+
+        detector = load_detector(detector_weights or SHIPPED_DETECTOR)[0]
     frame = sun_frame(scene)
     views = views if views is not None else pick_views(scene, max_views)
     smps = [(v.id, s) for v in views
             if (s := _samples(scene, v, ctx, width, sigma, use_confidence, segments,
-                              segment_angle))]
+                              segment_angle, detector))]
     if not smps:
         raise InputError("--source-sun auto: no view shows enough proxy geometry and "
                          "contrast to estimate the sun; give --source-sun AZ,EL or "

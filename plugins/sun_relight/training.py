@@ -1,5 +1,6 @@
-"""The training loop of ``mvframe train sun_relight`` (see train.py for the files and the
-budget): checkpoints (safetensors + JSON header, no pickle), resume, SIGTERM handling."""
+"""The training loop of ``mvframe train sun_relight`` and ``mvframe train sun_shadows`` (see
+train.py for the files and the budget): checkpoints (safetensors + JSON header, no pickle),
+resume, SIGTERM handling. What is trained comes from the trainer as a :class:`Task`."""
 
 from __future__ import annotations
 
@@ -10,20 +11,34 @@ import signal
 import sys
 import time
 import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from mvframe import InputError, MvframeError, RunContext
 
-from . import data as D
-from .losses import relight_losses
-from .network import NetConfig, SunRelightNet, atomic_write, read_safetensors, save_weights
-from .train import SunRelightParams, SunRelightTrainer
+from .network import atomic_write, read_safetensors
+from .train import SunRelightTrainer, _TrainParams
 
 CHECKPOINT_FORMAT = "mvframe.sun_relight.checkpoint"
+
+
+@dataclass
+class Task:
+    """What the loop trains: ``model`` (an ``nn.Module`` whose ``config`` has ``to_dict``,
+    ``from_dict`` and equality), ``losses(batch)`` -> dict of scalar tensors with the
+    optimised ``total``, ``save(out, metadata)`` writing the weights file, and ``meta``,
+    extra keys of that file's metadata."""
+
+    model: nn.Module
+    losses: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]]
+    save: Callable[[Path, dict[str, Any]], None]
+    meta: dict[str, Any] = field(default_factory=dict)
 
 
 class _Stop(Exception):
@@ -63,7 +78,7 @@ def _load_optim(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
     opt.load_state_dict({"state": state, "param_groups": info["param_groups"]})
 
 
-def save_checkpoint(path: Path, model: SunRelightNet, opt: torch.optim.Optimizer,
+def save_checkpoint(path: Path, model: nn.Module, opt: torch.optim.Optimizer,
                     rng: np.random.Generator, info: dict[str, Any]) -> None:
     """Model, optimizer, RNG states and ``info`` (step, elapsed, options, log) in one
     safetensors file, written atomically."""
@@ -97,10 +112,10 @@ def _append_log(path: Path, line: dict[str, Any]) -> None:
         f.write(json.dumps(line) + "\n")
 
 
-def run_training(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
+def run_training(trainer: SunRelightTrainer, params: _TrainParams, ctx: RunContext
                  ) -> dict[str, Any]:
-    """Train as ``trainer`` (its ``prepare_data`` and name) with ``params``: the budgeted,
-    resumable loop described in train.py."""
+    """Train as ``trainer`` (its ``config``, ``prepare_data``, ``task`` and name) with
+    ``params``: the budgeted, resumable loop described in train.py."""
     out = Path(params.out)
     if out.suffix != ".safetensors":
         raise InputError(f"--out {out}: the weights file must end in .safetensors")
@@ -116,13 +131,9 @@ def run_training(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunC
         torch.set_num_threads(threads0)
 
 
-def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext, out: Path,
+def _train(trainer: SunRelightTrainer, params: _TrainParams, ctx: RunContext, out: Path,
            ckpt: Path, logf: Path, cache_root: Path) -> dict[str, Any]:
-    cfg = NetConfig.for_ablation(
-        params.ablation, len(D.illumination_channels()), D.illumination_channels(),
-        relight_channels=params.relight_channels, relight_blocks=params.relight_blocks,
-        refine_channels=params.refine_channels, refine_blocks=params.refine_blocks,
-        gain_head=params.gain_head)
+    cfg = trainer.config(params)
     t0 = time.monotonic()
     td = trainer.prepare_data(params, cfg, cache_root, ctx)
     scenes = td.scenes
@@ -130,14 +141,18 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
     precompute_s = time.monotonic() - t0
 
     torch.manual_seed(params.seed)
-    model = SunRelightNet(cfg)
+    task = trainer.task(params, cfg)
+    model = task.model
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     rng = np.random.default_rng(params.seed)
     step, elapsed, log = 0, 0.0, []
     resumed_from = None
     if params.resume and ckpt.is_file():
         tensors, dec = load_checkpoint(ckpt)
-        saved = NetConfig.from_dict(dec["config"])
+        try:
+            saved = type(cfg).from_dict(dec["config"])
+        except (ValueError, TypeError):
+            saved = dec["config"]
         if saved != cfg:
             raise InputError(f"{ckpt}: checkpoint of a different model ({saved}); use "
                              "--no-resume to start over")
@@ -154,7 +169,7 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
         info = dec["info"]
         step, elapsed, log = int(info["step"]), float(info["elapsed_s"]), info["log"]
         resumed_from = step
-        ctx.logger.info("sun_relight: resuming %s at step %d (%.1f min)", ckpt, step,
+        ctx.logger.info("%s: resuming %s at step %d (%.1f min)", trainer.name, ckpt, step,
                         elapsed / 60)
     elif not params.resume:
         logf.unlink(missing_ok=True)
@@ -186,11 +201,7 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
     interrupted = False
     try:
         while elapsed < budget and (params.max_steps is None or step < params.max_steps):
-            batch = td.batch(rng, params.batch)
-            res = model(batch["image"], batch["illumination"], batch["shadow_src"],
-                        batch["shadow_tgt"], batch["rgb_shadow_src"],
-                        batch["rgb_shadow_tgt"])
-            losses = relight_losses(res, batch, refinement=not cfg.no_refinement)
+            losses = task.losses(td.batch(rng, params.batch))
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
             opt.step()
@@ -204,13 +215,12 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
                         **{k: round(v / n_acc, 5) for k, v in acc.items()}}
                 log.append(line)
                 _append_log(logf, line)
-                ctx.logger.info("sun_relight step %d %.1f min loss %.4f", step,
+                ctx.logger.info("%s step %d %.1f min loss %.4f", trainer.name, step,
                                 elapsed / 60, line["total"])
                 if ctx.progress.enabled:
-                    print(f"sun_relight: step {step} ({elapsed / 60:.1f} min) loss "
-                          f"{line['total']:.4f} (relight {line['relight']:.4f}, src "
-                          f"{line['src']:.4f}, tgt {line['tgt']:.4f})",
-                          file=sys.stderr, flush=True)
+                    terms = ", ".join(f"{k} {line[k]:.4f}" for k in losses if k != "total")
+                    print(f"{trainer.name}: step {step} ({elapsed / 60:.1f} min) loss "
+                          f"{line['total']:.4f} ({terms})", file=sys.stderr, flush=True)
                 acc, n_acc = {}, 0
             if time.monotonic() - last_ckpt >= params.checkpoint_minutes * 60.0:
                 checkpoint()
@@ -223,11 +233,11 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
         if old is not None:
             signal.signal(signal.SIGTERM, old)
     if interrupted:
-        raise MvframeError(f"sun_relight: interrupted at step {step}; checkpoint {ckpt} "
+        raise MvframeError(f"{trainer.name}: interrupted at step {step}; checkpoint {ckpt} "
                            "(run the same command again to continue)")
 
     final = log[-1] if log else {}
-    meta = {"command": command, "trainer": trainer.name, "ablation": params.ablation,
+    meta = {"command": command, "trainer": trainer.name, **task.meta,
             "data": [str(f) for f in folders],
             "data_seeds": [s.meta.get("seed") for s in scenes],
             "data_names": [s.meta.get("name") for s in scenes],
@@ -237,5 +247,5 @@ def _train(trainer: SunRelightTrainer, params: SunRelightParams, ctx: RunContext
             "final_losses": final, "resumed_from": resumed_from,
             "torch": torch.__version__, "threads": torch.get_num_threads(),
             "host_cpus": os.cpu_count()}
-    save_weights(model, out, meta)
+    task.save(out, meta)
     return {"out": str(out), "checkpoint": str(ckpt), "log": str(logf), **meta}
