@@ -97,7 +97,17 @@ def _scenes(params: _TrainParams, cache_root: Path, ctx: RunContext) -> list[D.S
             for f in D.find_scenes(params.data)]
 
 
-class SunRelightTrainer(Trainer):
+class _SceneTrainer(Trainer):
+    """A trainer of this plugin: ``config(params)``, ``prepare_data(params, config,
+    cache_root, ctx)`` and ``task(params, config)`` (training.Task) feed the shared loop."""
+
+    def train(self, params: _TrainParams, ctx: RunContext) -> dict[str, Any]:
+        from .training import run_training
+
+        return run_training(self, params, ctx)
+
+
+class SunRelightTrainer(_SceneTrainer):
     """Train the sun_relight networks (thesis 4.3.4) on synthetic scenes reconstructed with
     `mvframe reconstruct`; resumable, checkpointed, wall-clock budgeted."""
 
@@ -141,13 +151,8 @@ class SunRelightTrainer(Trainer):
         return Task(model, losses, lambda out, meta: save_weights(model, out, meta),
                     {"ablation": params.ablation})
 
-    def train(self, params: SunRelightParams, ctx: RunContext) -> dict[str, Any]:
-        from .training import run_training
 
-        return run_training(self, params, ctx)
-
-
-class ShadowDetectorTrainer(Trainer):
+class ShadowDetectorTrainer(_SceneTrainer):
     """Train the shadow detector of `--source-sun auto` (detector.py) on the same scenes as
     the relighting networks: photo in, the true source shadow mask as target."""
 
@@ -174,11 +179,6 @@ class ShadowDetectorTrainer(Trainer):
         model = ShadowDetector(cfg)
         return Task(model, lambda batch: detector_losses(model, batch),
                     lambda out, meta: save_detector(model, out, meta), {})
-
-    def train(self, params: ShadowDetectorParams, ctx: RunContext) -> dict[str, Any]:
-        from .training import run_training
-
-        return run_training(self, params, ctx)
 
 
 TRAINERS = [SunRelightTrainer, ShadowDetectorTrainer]

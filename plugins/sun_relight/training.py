@@ -23,7 +23,7 @@ from torch import nn
 from mvframe import InputError, MvframeError, RunContext
 
 from .network import atomic_write, read_safetensors
-from .train import SunRelightTrainer, _TrainParams
+from .train import _SceneTrainer, _TrainParams
 
 CHECKPOINT_FORMAT = "mvframe.sun_relight.checkpoint"
 
@@ -112,7 +112,7 @@ def _append_log(path: Path, line: dict[str, Any]) -> None:
         f.write(json.dumps(line) + "\n")
 
 
-def run_training(trainer: SunRelightTrainer, params: _TrainParams, ctx: RunContext
+def run_training(trainer: _SceneTrainer, params: _TrainParams, ctx: RunContext
                  ) -> dict[str, Any]:
     """Train as ``trainer`` (its ``config``, ``prepare_data``, ``task`` and name) with
     ``params``: the budgeted, resumable loop described in train.py."""
@@ -131,7 +131,7 @@ def run_training(trainer: SunRelightTrainer, params: _TrainParams, ctx: RunConte
         torch.set_num_threads(threads0)
 
 
-def _train(trainer: SunRelightTrainer, params: _TrainParams, ctx: RunContext, out: Path,
+def _train(trainer: _SceneTrainer, params: _TrainParams, ctx: RunContext, out: Path,
            ckpt: Path, logf: Path, cache_root: Path) -> dict[str, Any]:
     cfg = trainer.config(params)
     t0 = time.monotonic()
