@@ -63,6 +63,17 @@ def test_no_source_sun(room, tmp_path):
         "no sun direction", "--source-sun", out=out)
 
 
+def test_auto_source_sun_without_the_detector_is_refused(sunny_room, tmp_path, monkeypatch):
+    import mvframe
+    from mvframe_sun_relight import detector
+    from mvframe_sun_relight.editor import Relight, RelightParams
+
+    monkeypatch.setattr(detector, "SHIPPED_DETECTOR", tmp_path / "gone.safetensors")
+    scene = mvframe.Scene.load(sunny_room)
+    with pytest.raises(mvframe.InputError, match="gone.safetensors.*mvframe train sun_shadows"):
+        Relight().check(scene, RelightParams(sun="120,30", source_sun="auto"))
+
+
 def test_relight_every_view_with_the_shipped_weights(sunny_room, tmp_path):
     """The editor through the CLI: every view relit (changed, finite, same size), the new
     sun recorded; the same command gives the same images again (weights only, eval mode),

@@ -134,6 +134,13 @@ class Relight(mvframe.Editor):
             scene.view(params.view)
         if params.source_sun not in (None, "auto"):
             sun_from_text(frame, params.source_sun, "--source-sun")
+        if params.source_sun == "auto":
+            from . import detector  # torch: the relighting that follows needs it too
+
+            if not detector.SHIPPED_DETECTOR.is_file():
+                raise mvframe.InputError(
+                    f"--source-sun auto: shadow detector weights {detector.SHIPPED_DETECTOR} "
+                    "not found (train them with `mvframe train sun_shadows`)")
         if params.source_sun is not None and params.source_from_shadow is not None:
             raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
         if params.source_from_shadow is not None:
