@@ -72,6 +72,8 @@ def test_auto_source_sun_without_the_detector_is_refused(sunny_room, tmp_path, m
     scene = mvframe.Scene.load(sunny_room)
     with pytest.raises(mvframe.InputError, match="gone.safetensors.*mvframe train sun_shadows"):
         Relight().check(scene, RelightParams(sun="120,30", source_sun="auto"))
+    # the luminance cue does without it
+    Relight().check(scene, RelightParams(sun="120,30", source_sun="auto", auto_cue="luminance"))
 
 
 def test_relight_every_view_with_the_shipped_weights(sunny_room, tmp_path):

@@ -7,6 +7,7 @@ import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -29,6 +30,12 @@ from .sun import (
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sun_relight.safetensors"
 
 
+AutoCue = Literal["detector", "luminance"]
+AUTO_CUE_HELP = ("what --source-sun auto compares the proxy's shadows with: the shipped "
+                 "shadow detector's output, or the photos' log luminance (its first cue; "
+                 "docs/relight.md)")
+
+
 class RelightParams(mvframe.Params):
     sun: str = Field(description="target sun AZIMUTH,ELEVATION in degrees (scene frame: "
                      "see docs/relight.md)")
@@ -39,6 +46,7 @@ class RelightParams(mvframe.Params):
                                    "detector finds (default: the scene's lighting.sun)")
     source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
                                            "point and its shadow: X,Y,Z:X,Y,Z (proxy frame)")
+    auto_cue: AutoCue = Field("detector", description=AUTO_CUE_HELP)
     weights: str | None = Field(None, description="network weights (.safetensors; default: "
                                 "the shipped ones)")
     sun_path: str | None = Field(None, description="JSON list of [azimuth, elevation]: also "
@@ -60,7 +68,7 @@ def source_sun_of(scene, params, ctx) -> np.ndarray:
         caster, shadow = parse_shadow_pair(params.source_from_shadow)
         return sun_from_shadow_pair(caster, shadow, frame)
     if params.source_sun == "auto":
-        return estimate_source_sun(scene, ctx).direction
+        return estimate_source_sun(scene, ctx, cue=params.auto_cue).direction
     if params.source_sun is not None:
         return sun_from_text(frame, params.source_sun, "--source-sun")
     if scene.lighting.sun is None:
@@ -69,6 +77,20 @@ def source_sun_of(scene, params, ctx) -> np.ndarray:
             "--source-sun auto or --source-from-shadow X,Y,Z:X,Y,Z")
     return check_above_horizon(frame, np.asarray(scene.lighting.sun.direction),
                                "the scene's sun")
+
+
+def check_auto_cue(params) -> None:
+    """``--source-sun auto`` with the detector cue needs the shipped detector's weights
+    (editor or renderer params): InputError naming the file when it is missing."""
+    if params.source_sun != "auto" or params.auto_cue != "detector":
+        return
+    from . import detector  # torch: the relighting that follows needs it too
+
+    if not detector.SHIPPED_DETECTOR.is_file():
+        raise mvframe.InputError(
+            f"--source-sun auto: shadow detector weights {detector.SHIPPED_DETECTOR} not "
+            "found (train them with `mvframe train sun_shadows`, or give --auto-cue "
+            "luminance)")
 
 
 def weights_file(params) -> Path:
@@ -134,13 +156,7 @@ class Relight(mvframe.Editor):
             scene.view(params.view)
         if params.source_sun not in (None, "auto"):
             sun_from_text(frame, params.source_sun, "--source-sun")
-        if params.source_sun == "auto":
-            from . import detector  # torch: the relighting that follows needs it too
-
-            if not detector.SHIPPED_DETECTOR.is_file():
-                raise mvframe.InputError(
-                    f"--source-sun auto: shadow detector weights {detector.SHIPPED_DETECTOR} "
-                    "not found (train them with `mvframe train sun_shadows`)")
+        check_auto_cue(params)
         if params.source_sun is not None and params.source_from_shadow is not None:
             raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
         if params.source_from_shadow is not None:

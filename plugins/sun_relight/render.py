@@ -21,7 +21,14 @@ from pydantic import Field, field_validator
 
 import mvframe
 
-from .editor import relight_view, source_sun_of, weights_file
+from .editor import (
+    AUTO_CUE_HELP,
+    AutoCue,
+    check_auto_cue,
+    relight_view,
+    source_sun_of,
+    weights_file,
+)
 from .sun import parse_az_el, sun_frame, sun_from_text
 
 
@@ -32,6 +39,7 @@ class RelightRenderParams(mvframe.Params):
                                    "(default: the scene's lighting.sun)")
     source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
                                            "point and its shadow: X,Y,Z:X,Y,Z")
+    auto_cue: AutoCue = Field("detector", description=AUTO_CUE_HELP)
     weights: str | None = Field(None, description="network weights (default: the shipped)")
     base: str = Field("ulr", description="renderer of the novel view before relighting")
 
@@ -66,6 +74,7 @@ class RelightRenderer(mvframe.Renderer):
                 raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
             if params.source_sun not in (None, "auto"):
                 sun_from_text(frame, params.source_sun, "--source-sun")
+            check_auto_cue(params)
             source = source_sun_of(scene, params, ctx)
             model, _ = load_weights(weights_file(params))
             if ctx.plugins is None:
