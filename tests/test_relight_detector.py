@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from relight_fixture import fake_cache
 
-from mvframe import Camera, InputError, RunContext, Scene, View
+from mvframe import Camera, InputError, RunContext, View
 from mvframe_sun_relight import data as D
 from mvframe_sun_relight import detector as DET
 from mvframe_sun_relight import estimate as E
@@ -28,47 +29,8 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
-def _shadow_cache(tmp_path: Path, K=3, h=40, w=48) -> D.SceneCache:
-    """A precomputed scene whose sun layers are dark where the true masks say shadow (as a
-    rendered sun layer is): albedo stripes that do not follow the shadows, a sky layer
-    lit everywhere."""
-    rng = np.random.default_rng(2)
-    cdir = tmp_path / "cache"
-    cdir.mkdir()
-    cam = Camera(id="v0", width=w, height=h, fx=40.0, fy=40.0, cx=w / 2, cy=h / 2,
-                 t=np.array([0.0, 0.0, 5.0]))
-    suns = np.array([[0.3, 0.2, 0.93], [-0.5, 0.1, 0.86], [0.1, -0.6, 0.79]])[:K]
-    suns /= np.linalg.norm(suns, axis=1, keepdims=True)
-    albedo = np.where((np.arange(h)[:, None] // 5) % 2 == 0, 0.8, 0.4) * np.ones((h, w))
-    arr = {}
-    for k in range(K):
-        gt = np.ones((h, w), np.uint8)
-        x0 = int(rng.integers(0, w - 16))
-        gt[:, x0:x0 + 14] = 0
-        arr[f"gt{k}"] = gt
-        arr[f"proxy{k}"] = gt
-        arr[f"sun{k}"] = (albedo * gt)[..., None].repeat(3, -1).astype(np.float16)
-        arr[f"rgbgeo{k}"] = np.zeros((h, w, 2), np.float16)
-        arr[f"rgb{k}_y0"] = np.zeros((h, w, 3), np.float16)
-    for k in range(K):
-        for p in range(K):
-            arr[f"rgb{k}_s{p}"] = arr[f"sun{p}"]
-    arr["sky0"] = (albedo * 0.15)[..., None].repeat(3, -1).astype(np.float16)
-    arr["cloudy"] = arr["sky0"]
-    geom = np.zeros((h, w, 9), np.float16)
-    geom[..., 2], geom[..., 5], geom[..., 8] = 5.0, -1.0, 1.0
-    arr["geom"] = geom
-    np.savez(cdir / "v0.npz", **arr)
-    meta = {"version": D.CACHE_VERSION, "name": "fake", "seed": 7, "views": ["v0"],
-            "size": [w, h], "suns": suns.tolist(), "colour_suns": list(range(K)),
-            "skies": 1, "cloudy_scale": 1.0, "offset": 1e-4, "up": [0.0, 0.0, 1.0]}
-    (cdir / "meta.json").write_text(json.dumps(meta))
-    scene = Scene([View(id="v0", camera=cam, image_path=tmp_path / "none.png")], name="fake")
-    return D.SceneCache(folder=tmp_path, cache=cdir, meta=meta, scene=scene)
-
-
 def test_samples_hold_only_the_keys_asked_for(tmp_path):
-    sc = _shadow_cache(tmp_path)
+    sc = fake_cache(tmp_path, sun_in_shadow=True)
     full = D.TrainingData([sc], crop=24)
     few = D.TrainingData([sc], crop=24, keys=("image", "gt_src"))
     a, b = full.sample(np.random.default_rng(4)), few.sample(np.random.default_rng(4))
@@ -88,7 +50,7 @@ def _params(out: Path, **kw) -> T.ShadowDetectorParams:
 
 
 def test_detector_training_lowers_the_loss_and_resumes(tmp_path, monkeypatch):
-    sc = _shadow_cache(tmp_path)
+    sc = fake_cache(tmp_path, sun_in_shadow=True)
 
     def prepare(self, params, cfg, cache_root, ctx):
         return D.TrainingData([sc], crop=params.crop, rgb_shadows=False,

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from relight_fixture import fake_cache
 
 from mvframe import Camera, InputError, RunContext, Scene, View
 from mvframe_sun_relight import data as D
@@ -313,46 +314,8 @@ def test_a1_composite_develop_and_clip():
     assert np.all(big == 2.0)
 
 
-def _fake_cache(tmp_path: Path, K=3, J=1, h=40, w=48) -> D.SceneCache:
-    """A precomputed scene built by hand: constant layers, masks with known shadows, and
-    RGB shadow colours equal to the layers (so they must come out equal to the image)."""
-    rng = np.random.default_rng(1)
-    cdir = tmp_path / "cache"
-    cdir.mkdir()
-    cam = Camera(id="v0", width=w, height=h, fx=40.0, fy=40.0, cx=w / 2, cy=h / 2,
-                 t=np.array([0.0, 0.0, 5.0]))
-    suns = np.array([[0.3, 0.2, 0.93], [-0.5, 0.1, 0.86], [0.1, -0.6, 0.79]])[:K]
-    suns /= np.linalg.norm(suns, axis=1, keepdims=True)
-    arr = {f"sun{k}": np.full((h, w, 3), 0.3 + 0.2 * k, np.float16) for k in range(K)}
-    for k in range(K):
-        gt = np.ones((h, w), np.uint8)
-        gt[:, k * 10:k * 10 + 12] = 0
-        arr[f"gt{k}"] = gt
-        arr[f"proxy{k}"] = np.roll(gt, 3, axis=1)
-        arr[f"rgbgeo{k}"] = rng.random((h, w, 2)).astype(np.float16)
-        for p in range(K):
-            arr[f"rgb{k}_s{p}"] = arr[f"sun{p}"]
-    for j in range(J):
-        arr[f"sky{j}"] = np.full((h, w, 3), 0.1, np.float16)
-        for k in range(K):
-            arr[f"rgb{k}_y{j}"] = arr[f"sky{j}"]
-    arr["cloudy"] = np.full((h, w, 3), 0.2, np.float16)
-    geom = np.zeros((h, w, 9), np.float16)
-    geom[..., 2] = 5.0  # points 5 m in front (relative to the camera centre)
-    geom[..., 5] = -1.0  # normals facing the camera
-    geom[..., 8] = 1.0
-    arr["geom"] = geom
-    np.savez(cdir / "v0.npz", **arr)
-    meta = {"version": D.CACHE_VERSION, "name": "fake", "seed": 7, "views": ["v0"],
-            "size": [w, h], "suns": suns.tolist(), "colour_suns": list(range(K)),
-            "skies": J, "cloudy_scale": 1.5, "offset": 1e-4, "up": [0.0, 0.0, 1.0]}
-    (cdir / "meta.json").write_text(json.dumps(meta))
-    scene = Scene([View(id="v0", camera=cam, image_path=tmp_path / "none.png")], name="fake")
-    return D.SceneCache(folder=tmp_path, cache=cdir, meta=meta, scene=scene)
-
-
 def test_training_samples_share_the_random_variables(tmp_path):
-    sc = _fake_cache(tmp_path)
+    sc = fake_cache(tmp_path)
     td = D.TrainingData([sc], crop=32)
     rng = np.random.default_rng(5)
     for _ in range(20):
@@ -370,7 +333,7 @@ def test_training_samples_share_the_random_variables(tmp_path):
 
 
 def test_training_target_exceeds_one_and_source_does_not(tmp_path):
-    sc = _fake_cache(tmp_path)
+    sc = fake_cache(tmp_path)
     td = D.TrainingData([sc], crop=16)
     rng = np.random.default_rng(0)
     src = [td.sample(rng) for _ in range(60)]
@@ -415,7 +378,7 @@ def _params(out: Path, **kw) -> T.SunRelightParams:
 
 
 def test_trainer_resume_continues_from_saved_step(tmp_path, monkeypatch):
-    sc = _fake_cache(tmp_path)
+    sc = fake_cache(tmp_path)
     tr = _trainer_with(sc, monkeypatch)
     ctx = RunContext.create(executor="serial", threads=1, quiet=True, cache_dir=tmp_path / "c")
     # uninterrupted: 4 steps
@@ -443,7 +406,7 @@ def test_trainer_resume_continues_from_saved_step(tmp_path, monkeypatch):
 
 
 def test_trainer_rejects_bad_out(tmp_path, monkeypatch):
-    tr = _trainer_with(_fake_cache(tmp_path), monkeypatch)
+    tr = _trainer_with(fake_cache(tmp_path), monkeypatch)
     with pytest.raises(InputError, match="safetensors"):
         tr.train(_params(tmp_path / "w.pt"),
                  RunContext.create(executor="serial", threads=1, quiet=True))

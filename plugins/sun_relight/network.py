@@ -38,7 +38,10 @@ Five choices beyond the thesis, for training on a CPU in an hour:
   seeds' spread 5x smaller. What the seed moved was the light level: on held-out views
   the offset-head models came out too bright, by up to +0.15 on a scene's average
   (display values), on eval904 most of it in the new shadows (docs/benchmarks.md, issue
-  7, session 26). Files written without the flag are the offset head (the shipped weights are).
+  7, session 26). At the shipped budget it did not hold: the shipped hour retrained with
+  the gain head (seed 0, 2 225 steps) relit the five scenes worse, mean L1 0.149 against
+  the offset-head file's 0.130 (session 27), so the shipped weights stay the offset head.
+  Files written without the flag are the offset head.
 
 **Sizes.** The thesis used 64 channels for the relighting net and 16 for the refiners, 9
 residual blocks, 256x256 crops, 3-4 days on a GTX 1080 Ti. Defaults here: relighting
