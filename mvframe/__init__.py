@@ -6,7 +6,7 @@ to rely on.
 
 from __future__ import annotations
 
-from .core import geometry, imageio, metrics, units
+from .core import geo, geometry, imageio, metrics, units
 from .core.benchmarks import machine_info, measure
 from .core.buffers import Buffer, BufferCache
 from .core.camera import Camera
@@ -44,7 +44,7 @@ __all__ = [
     "MvframeError", "NoParams", "Params", "Proxy", "Reconstructor", "Renderer",
     "RequirementError", "RunContext",
     "Scene", "SceneFormatError", "Sun", "Synthesizer", "Trainer", "UnknownComponentError",
-    "View", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics",
+    "View", "geo", "geometry", "hookimpl", "imageio", "machine_info", "measure", "metrics",
     "safe_file_name", "units",
     "__version__",
 ]

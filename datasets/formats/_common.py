@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mvframe import Camera, InputError, RunContext, Scene, geometry, imageio
+from mvframe import Camera, InputError, RunContext, Scene, geo, geometry, imageio
 
 from .distortion import Distorted, check_supported, output_path, undistort_file
 
@@ -146,6 +146,9 @@ def build_scene(specs: list[ViewSpec], staging: Path, ctx: RunContext, *, name: 
                       metadata=dict(metadata or {}))
     for s in specs:
         md = dict(s.metadata)
+        capture = geo.read_capture(s.image)  # the header only: time and GPS position
+        if capture is not None:
+            md.setdefault("capture", capture)
         if not s.camera.is_pinhole:
             md["undistorted_from"] = {"model": s.camera.model, "params": list(s.camera.params)}
         if md:

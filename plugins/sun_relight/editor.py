@@ -36,28 +36,58 @@ AUTO_CUE_HELP = ("what --source-sun auto compares the proxy's shadows with: the 
                  "docs/relight.md)")
 
 
+SUN_HELP = ("target sun: AZIMUTH,ELEVATION in degrees (scene frame: see docs/relight.md), "
+            "or a time, HH:MM on the capture's day or an ISO time with its offset, for the "
+            "sun then over the photos' GPS positions")
+
+
+def check_sun_text(text: str) -> str:
+    """Validate ``--sun``'s syntax (AZ,EL or a time) before the scene is read."""
+    if not mvframe.geo.is_time_text(text):
+        parse_az_el(text, "--sun")
+    return text
+
+
+def timed_sun(scene, text: str | None, option: str):
+    """The sun (:class:`mvframe.geo.CaptureSun`) at ``text`` when it is a time (HH:MM on
+    the capture's day, or an ISO time), placed through the views' GPS positions; None when
+    ``text`` is not a time."""
+    if text is None or not mvframe.geo.is_time_text(text):
+        return None
+    return mvframe.geo.sun_at(scene, mvframe.geo.parse_scene_time(scene, text, option),
+                              option)
+
+
+def target_sun_of(scene, text: str) -> np.ndarray:
+    """``--sun``: AZ,EL in the scene's sun frame, or the sun at a time (:func:`timed_sun`)."""
+    timed = timed_sun(scene, text, "--sun")
+    return timed.direction if timed is not None else \
+        sun_from_text(sun_frame(scene), text, "--sun")
+
+
 class RelightParams(mvframe.Params):
-    sun: str = Field(description="target sun AZIMUTH,ELEVATION in degrees (scene frame: "
-                     "see docs/relight.md)")
+    sun: str = Field(description=SUN_HELP)
     cloudiness: float = Field(0.0, ge=0, le=1, description="0 sunny ... 1 overcast (4.5.6.1)")
     view: str | None = Field(None, description="relight only this view (default: all)")
-    source_sun: str | None = Field(None, description="the captured sun: AZ,EL, or 'auto' to "
+    source_sun: str | None = Field(None, description="the captured sun: AZ,EL; 'auto' to "
                                    "estimate it from the shadows the shipped shadow "
-                                   "detector finds (default: the scene's lighting.sun)")
+                                   "detector finds; 'capture' for the sun at the photos' "
+                                   "capture time and GPS positions, or a time as for --sun "
+                                   "(default: the scene's lighting.sun)")
     source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
                                            "point and its shadow: X,Y,Z:X,Y,Z (proxy frame)")
     auto_cue: AutoCue = Field("detector", description=AUTO_CUE_HELP)
     weights: str | None = Field(None, description="network weights (.safetensors; default: "
                                 "the shipped ones)")
-    sun_path: str | None = Field(None, description="JSON list of [azimuth, elevation]: also "
+    sun_path: str | None = Field(None, description="JSON list of [azimuth, elevation] or of "
+                                 "times (HH:MM, ISO): also "
                                  "write a time-lapse of --view (frames and mp4) under the "
                                  "scene's files")
 
     @field_validator("sun")
     @classmethod
     def _sun(cls, v: str) -> str:
-        parse_az_el(v, "--sun")
-        return v
+        return check_sun_text(v)
 
 
 def source_sun_of(scene, params, ctx) -> np.ndarray:
@@ -69,14 +99,41 @@ def source_sun_of(scene, params, ctx) -> np.ndarray:
         return sun_from_shadow_pair(caster, shadow, frame)
     if params.source_sun == "auto":
         return estimate_source_sun(scene, ctx, cue=params.auto_cue).direction
+    if params.source_sun == "capture":
+        return mvframe.geo.capture_sun(scene).direction
+    if (timed := timed_sun(scene, params.source_sun, "--source-sun")) is not None:
+        return timed.direction
     if params.source_sun is not None:
         return sun_from_text(frame, params.source_sun, "--source-sun")
     if scene.lighting.sun is None:
         raise mvframe.RequirementError(
             "relight: the scene records no sun direction: give --source-sun AZ,EL, "
-            "--source-sun auto or --source-from-shadow X,Y,Z:X,Y,Z")
+            "--source-sun auto, --source-sun capture or --source-from-shadow X,Y,Z:X,Y,Z")
     return check_above_horizon(frame, np.asarray(scene.lighting.sun.direction),
                                "the scene's sun")
+
+
+def check_source(scene, params) -> None:
+    """The source-sun options of ``params`` (editor or renderer) before any work:
+    InputError for two at once, a malformed AZ,EL or shadow pair, a missing detector
+    file (:func:`check_auto_cue`); RequirementError when ``capture`` lacks the capture
+    metadata or the scene records no sun and no option gives one."""
+    if params.source_sun is not None and params.source_from_shadow is not None:
+        raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
+    if params.source_sun == "capture":
+        mvframe.geo.capture_sun(scene)
+    elif params.source_sun is not None and mvframe.geo.is_time_text(params.source_sun):
+        timed_sun(scene, params.source_sun, "--source-sun")
+    elif params.source_sun not in (None, "auto"):
+        sun_from_text(sun_frame(scene), params.source_sun, "--source-sun")
+    check_auto_cue(params)
+    if params.source_from_shadow is not None:
+        parse_shadow_pair(params.source_from_shadow)
+    if params.source_sun is None and params.source_from_shadow is None and \
+            scene.lighting.sun is None:
+        raise mvframe.RequirementError(
+            "relight: the scene records no sun direction: give --source-sun AZ,EL, "
+            "--source-sun auto, --source-sun capture or --source-from-shadow X,Y,Z:X,Y,Z")
 
 
 def check_auto_cue(params) -> None:
@@ -149,29 +206,17 @@ class Relight(mvframe.Editor):
     demo_params = {"sun": "250,25"}
 
     def check(self, scene, params: RelightParams) -> None:
-        frame = sun_frame(scene)
-        sun_from_text(frame, params.sun, "--sun")  # below the horizon -> InputError
+        target_sun_of(scene, params.sun)  # below the horizon -> InputError
         weights_file(params)
         if params.view is not None:
             scene.view(params.view)
-        if params.source_sun not in (None, "auto"):
-            sun_from_text(frame, params.source_sun, "--source-sun")
-        check_auto_cue(params)
-        if params.source_sun is not None and params.source_from_shadow is not None:
-            raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
-        if params.source_from_shadow is not None:
-            parse_shadow_pair(params.source_from_shadow)
+        check_source(scene, params)
         if params.sun_path is not None:
-            _read_path(params.sun_path, frame)
-        if params.source_sun is None and params.source_from_shadow is None and \
-                scene.lighting.sun is None:
-            raise mvframe.RequirementError(
-                "relight: the scene records no sun direction: give --source-sun AZ,EL, "
-                "--source-sun auto or --source-from-shadow X,Y,Z:X,Y,Z")
+            _read_path(params.sun_path, scene)
 
     def apply(self, scene, params: RelightParams, ctx) -> mvframe.Scene:
         frame = sun_frame(scene)
-        target = sun_from_text(frame, params.sun, "--sun")
+        target = target_sun_of(scene, params.sun)
         source = source_sun_of(scene, params, ctx)
         from .network import load_weights  # torch: imported on use, not at registration
 
@@ -190,19 +235,34 @@ class Relight(mvframe.Editor):
                                         indoor_lights=scene.lighting.indoor_lights)
         az, el = az_el_from_direction(frame, source)
         out.metadata["relight"] = {"source_sun_az_el": [az, el],
-                                   "target_sun_az_el": list(parse_az_el(params.sun)),
+                                   "target_sun_az_el": self._az_el(frame, params.sun,
+                                                                   target),
                                    "cloudiness": params.cloudiness,
                                    "weights": meta.get("name", wfile.name)}
+        record = out.metadata["relight"]
+        if (timed := timed_sun(scene, params.sun, "--sun")) is not None:
+            record["target_sun_time"] = timed.summary()
+        if params.source_from_shadow is None and params.source_sun == "capture":
+            record["source_sun_capture"] = mvframe.geo.capture_sun(scene).summary()
+        elif params.source_from_shadow is None and \
+                (timed := timed_sun(scene, params.source_sun, "--source-sun")) is not None:
+            record["source_sun_time"] = timed.summary()
         if params.sun_path is not None:
             self._timelapse(scene, out, params, source, model, ctx)
         return out
+
+    @staticmethod
+    def _az_el(frame, text: str, target: np.ndarray) -> list[float]:
+        """The target's AZ,EL as given, or in the sun frame when ``--sun`` was a time."""
+        if mvframe.geo.is_time_text(text):
+            return list(az_el_from_direction(frame, target))
+        return list(parse_az_el(text))
 
     def _timelapse(self, scene, out, params, source, model, ctx) -> None:
         """Frames and an mp4 of one view under the suns of --sun-path (4.5.6.2)."""
         import cv2
 
-        frame = sun_frame(scene)
-        suns = _read_path(params.sun_path, frame)
+        suns = _read_path(params.sun_path, scene)
         view = scene.view(params.view) if params.view else scene.views[0]
         folder = ctx.scratch("timelapse")
         frames = []
@@ -220,7 +280,10 @@ class Relight(mvframe.Editor):
         out.add_file("timelapse", folder)
 
 
-def _read_path(path: str, frame) -> list[np.ndarray]:
+def _read_path(path: str, scene) -> list[np.ndarray]:
+    """The suns of a ``--sun-path`` file: a JSON list whose entries are ``[azimuth,
+    elevation]`` or times as ``--sun`` takes them (``"HH:MM"``, ISO)."""
+    frame = sun_frame(scene)
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -228,13 +291,17 @@ def _read_path(path: str, frame) -> list[np.ndarray]:
     except json.JSONDecodeError as exc:
         raise mvframe.InputError(f"--sun-path {path}: not valid JSON ({exc})") from None
     if not isinstance(data, list) or not data:
-        raise mvframe.InputError(f"--sun-path {path}: expected a list of [azimuth, elevation]")
+        raise mvframe.InputError(f"--sun-path {path}: expected a list of [azimuth, elevation] "
+                                 "or of times")
     out = []
     for i, item in enumerate(data):
+        if isinstance(item, str) and mvframe.geo.is_time_text(item):
+            out.append(timed_sun(scene, item, f"--sun-path {path} entry {i}").direction)
+            continue
         try:
             az, el = (float(x) for x in item)
         except (TypeError, ValueError):
             raise mvframe.InputError(f"--sun-path {path}: entry {i} is not [azimuth, "
-                                     "elevation]") from None
+                                     "elevation] or a time (HH:MM, ISO)") from None
         out.append(sun_from_text(frame, f"{az},{el}", f"--sun-path entry {i}"))
     return out

@@ -23,20 +23,22 @@ import mvframe
 
 from .editor import (
     AUTO_CUE_HELP,
+    SUN_HELP,
     AutoCue,
-    check_auto_cue,
+    check_source,
+    check_sun_text,
     relight_view,
     source_sun_of,
+    target_sun_of,
     weights_file,
 )
-from .sun import parse_az_el, sun_frame, sun_from_text
 
 
 class RelightRenderParams(mvframe.Params):
-    sun: str = Field(description="target sun AZIMUTH,ELEVATION in degrees (scene frame)")
+    sun: str = Field(description=SUN_HELP)
     cloudiness: float = Field(0.0, ge=0, le=1, description="0 sunny ... 1 overcast")
-    source_sun: str | None = Field(None, description="the captured sun: AZ,EL or 'auto' "
-                                   "(default: the scene's lighting.sun)")
+    source_sun: str | None = Field(None, description="the captured sun: AZ,EL, 'auto' or "
+                                   "'capture' (default: the scene's lighting.sun)")
     source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
                                            "point and its shadow: X,Y,Z:X,Y,Z")
     auto_cue: AutoCue = Field("detector", description=AUTO_CUE_HELP)
@@ -46,8 +48,7 @@ class RelightRenderParams(mvframe.Params):
     @field_validator("sun")
     @classmethod
     def _sun(cls, v: str) -> str:
-        parse_az_el(v, "--sun")
-        return v
+        return check_sun_text(v)
 
 
 class RelightRenderer(mvframe.Renderer):
@@ -68,13 +69,8 @@ class RelightRenderer(mvframe.Renderer):
         if key not in self._memo:
             from .network import load_weights  # torch: on use
 
-            frame = sun_frame(scene)
-            target = sun_from_text(frame, params.sun, "--sun")
-            if params.source_sun is not None and params.source_from_shadow is not None:
-                raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
-            if params.source_sun not in (None, "auto"):
-                sun_from_text(frame, params.source_sun, "--source-sun")
-            check_auto_cue(params)
+            target = target_sun_of(scene, params.sun)
+            check_source(scene, params)
             source = source_sun_of(scene, params, ctx)
             model, _ = load_weights(weights_file(params))
             if ctx.plugins is None:
