@@ -113,6 +113,7 @@ def info_cmd(scene, as_json):
         "mask_layers": {k: sum(k in v.mask_paths for v in s.views) for k in layers},
         "lighting": s.lighting.model_dump(mode="json"), "files": sorted(s.files),
         "history": [r.model_dump(mode="json") for r in s.history],
+        "capture": _capture_info(s),
     }
     if as_json:
         click.echo(json.dumps(data, indent=1))
@@ -127,9 +128,41 @@ def info_cmd(scene, as_json):
                                            for k, n in data["mask_layers"].items()))
     if s.lighting.sun is not None:
         click.echo(f"  sun direction: {np_fmt(s.lighting.sun.direction)}")
+    cap = data["capture"]
+    if cap["timed_views"] or cap["placed_views"]:
+        line = (f"  capture: {cap['timed_views']} views timed"
+                + (f" ({cap['first_utc']} to {cap['last_utc']})" if cap["timed_views"] else "")
+                + f", {cap['placed_views']} with GPS")
+        sun = cap.get("sun")
+        if sun:
+            line += (f"; sun then: compass azimuth {sun['compass_azimuth_deg']:.1f}, elevation "
+                     f"{sun['elevation_deg']:.1f} (north from GPS, residual "
+                     f"{sun['gps_residual_m']:.1f} m over {sun['gps_spread_m']:.1f} m)")
+        elif cap.get("why"):
+            line += f"; no sun: {cap['why']}"
+        click.echo(line)
     click.echo(f"  history: {len(s.history)} step(s)")
     for r in s.history:
         click.echo(f"    {r.time} {r.editor} ({r.plugin} {r.plugin_version}) {r.params}")
+
+
+def _capture_info(s) -> dict[str, Any]:
+    """What the views record of their capture time and place, and the sun then
+    (``mvframe.geo.capture_sun``) or why there is none."""
+    from .core import geo
+    from .core.errors import InputError
+
+    times = geo.capture_times(s)
+    placed = sum("latitude" in (v.metadata.get("capture") or {}) for v in s.views)
+    out: dict[str, Any] = {"timed_views": len(times), "placed_views": placed}
+    if times:
+        out["first_utc"], out["last_utc"] = geo.iso_utc(times[0]), geo.iso_utc(times[-1])
+    if times or placed:
+        try:
+            out["sun"] = geo.capture_sun(s, "capture").summary()
+        except InputError as exc:
+            out["why"] = str(exc)
+    return out
 
 
 def np_fmt(a) -> str:

@@ -315,3 +315,17 @@ def test_real_capture_records_time_and_place(tmp_path):
     assert all(55.69 < c["latitude"] < 55.71 and 13.18 < c["longitude"] < 13.21 for c in caps)
     r = geo.capture_sun(s).registration
     assert r.spread_m > 30 and r.residual_m < 0.3 * r.spread_m
+
+
+def test_info_shows_the_capture(geo_room, room):
+    """`mvframe info` says what the views record of their capture and the sun then."""
+    p = run_cli("info", geo_room)
+    assert p.returncode == 0, p.stderr
+    assert "capture: 12 views timed (2021-06-21T09:00:00.000Z" in p.stdout
+    assert "12 with GPS; sun then: compass azimuth" in p.stdout
+    data = json.loads(run_cli("info", "--json", geo_room).stdout)
+    cs = geo.capture_sun(mvframe.Scene.load(geo_room))
+    assert data["capture"]["sun"]["compass_azimuth_deg"] == pytest.approx(cs.azimuth_deg)
+    plain = json.loads(run_cli("info", "--json", room).stdout)
+    assert plain["capture"] == {"timed_views": 0, "placed_views": 0}
+    assert "capture:" not in run_cli("info", room).stdout

@@ -67,7 +67,8 @@ def _dms(value: Any, ref: Any, negative: str) -> float | None:
     return -deg if str(ref).strip().upper().startswith(negative) else deg
 
 
-def _iso(t: datetime) -> str:
+def iso_utc(t: datetime) -> str:
+    """``t`` as an ISO UTC time with milliseconds and ``Z``."""
     return t.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
 
 
@@ -87,7 +88,7 @@ def _exif_time(exif_ifd: Mapping[int, Any], gps: Mapping[int, Any]) -> str | Non
         try:
             h, m, s = (_ratio(x) for x in hms)
             d = datetime.strptime(str(date).strip(), "%Y:%m:%d").replace(tzinfo=UTC)
-            return _iso(d + timedelta(hours=h, minutes=m, seconds=s))
+            return iso_utc(d + timedelta(hours=h, minutes=m, seconds=s))
         except (TypeError, ValueError, ZeroDivisionError):
             pass
     local, offset = exif_ifd.get(_DATETIME_ORIGINAL), exif_ifd.get(_OFFSET_TIME_ORIGINAL)
@@ -95,7 +96,7 @@ def _exif_time(exif_ifd: Mapping[int, Any], gps: Mapping[int, Any]) -> str | Non
         try:
             t = datetime.strptime(f"{str(local).strip()} {str(offset).strip()}",
                                   "%Y:%m:%d %H:%M:%S %z")
-            return _iso(t)
+            return iso_utc(t)
         except ValueError:
             pass
     return None
@@ -115,7 +116,7 @@ def _mapillary(description: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     try:
         t = datetime.strptime(str(d["MAPCaptureTime"]), "%Y_%m_%d_%H_%M_%S_%f")
-        out["time_utc"] = _iso(t.replace(tzinfo=UTC))
+        out["time_utc"] = iso_utc(t.replace(tzinfo=UTC))
     except (KeyError, ValueError):
         pass
     m = re.search(r"offset (-?\d+)", str(d.get("MAPLocalTimeZone", "")))
@@ -406,10 +407,10 @@ def sun_at(scene, when: datetime, what: str) -> CaptureSun:
     reg, la, lo = register_scene(scene, what)
     az, el = solar_position(when, la, lo)
     if el <= 0.0:
-        raise InputError(f"{what}: at {_iso(when)} the sun was below the horizon of "
+        raise InputError(f"{what}: at {iso_utc(when)} the sun was below the horizon of "
                          f"scene {scene.name!r} (elevation {el:.1f} deg)")
     return CaptureSun(direction=reg.direction(az, el), azimuth_deg=az, elevation_deg=el,
-                      time_utc=_iso(when), latitude=la, longitude=lo, registration=reg)
+                      time_utc=iso_utc(when), latitude=la, longitude=lo, registration=reg)
 
 
 def capture_sun(scene, what: str = "--source-sun capture") -> CaptureSun:
