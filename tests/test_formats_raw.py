@@ -20,7 +20,8 @@ XYZ_TO_SRGB = np.array([[3.2404542, -1.5371385, -0.4985314],
                         [0.0556434, -0.2040259, 1.0572252]])
 
 
-def write_dng(path, rgb: np.ndarray, iso=400, exposure=(1, 250), fnumber=(28, 10)) -> None:
+def write_dng(path, rgb: np.ndarray, iso=400, exposure=(1, 250), fnumber=(28, 10),
+              taken: tuple[str, str] | None = None) -> None:
     """A minimal CFA DNG (RGGB, 12-bit in 16, black 256) of a linear RGB image (H, W, 3)."""
     h, w, _ = rgb.shape
     cfa = np.empty((h, w))
@@ -40,6 +41,8 @@ def write_dng(path, rgb: np.ndarray, iso=400, exposure=(1, 250), fnumber=(28, 10
         (34855, "H", 1, (iso,), True), (271, "s", 0, "mvframe", True),
         (272, "s", 0, "test", True),
     ]
+    if taken is not None:  # DateTimeOriginal and OffsetTimeOriginal, in IFD0 as TIFF/EP has them
+        tags += [(36867, "s", 0, taken[0], True), (36881, "s", 0, taken[1], True)]
     tifffile.imwrite(path, raw, photometric=32803, extratags=tags, subfiletype=0)
 
 
@@ -55,10 +58,14 @@ def test_dng_decodes_to_the_linear_values_it_was_written_with(tmp_path):
     folder.mkdir()
     write_dng(folder / "IMG_0001.dng", two_colour())
     write_dng(folder / "IMG_0002.dng", two_colour()[:, ::-1].copy(), iso=100,
-              exposure=(1, 60), fnumber=(8, 1))
+              exposure=(1, 60), fnumber=(8, 1), taken=("2022:08:01 18:45:10", "+02:00"))
     assert RawAdapter().detect(folder) == pytest.approx(0.8)
     scene = load(RawAdapter, folder, tmp_path / "a")
     assert scene.metadata["needs_poses"] is True
+    # the capture time a RAW records is kept (in UTC), as for every format
+    assert scene.view("IMG_0002").metadata["capture"] == {
+        "time_utc": "2022-08-01T16:45:10.000Z", "utc_offset_s": 7200, "source": "exif"}
+    assert "capture" not in scene.view("IMG_0001").metadata
     v = scene.view("IMG_0001")
     assert v.encoding == "linear16" and v.image_path.suffix == ".png"
     img = v.image()

@@ -125,6 +125,25 @@ def test_read_capture_from_exif_and_mapillary(tmp_path):
     assert geo.read_capture(a) is None
 
 
+def test_tifffile_tags_read_as_pil_gives_them():
+    """A TIFF-based RAW's GPS sub-IFD as tifffile parses it (names, flat rational tuples)
+    gives the same record as PIL's (codes, pairs); the GPS stamps are UTC."""
+    import tifffile
+
+    gps = geo.tifffile_codes({
+        "GPSLatitudeRef": "S", "GPSLatitude": (33, 1, 51, 1, 2448, 100),
+        "GPSLongitudeRef": "E", "GPSLongitude": (151, 1, 12, 1, 3000, 100),
+        "GPSAltitude": (585, 10), "GPSDateStamp": "2022:08:01",
+        "GPSTimeStamp": (16, 1, 45, 1, 10, 1), "NotATag": 3}, tifffile.TIFF.GPS_TAGS)
+    assert gps[2] == [(33, 1), (51, 1), (2448, 100)] and gps[6] == (585, 10)
+    c = geo.capture_from_tags(None, {}, gps)
+    assert c["latitude"] == pytest.approx(-(33 + 51 / 60 + 24.48 / 3600))
+    assert c["longitude"] == pytest.approx(151 + 12 / 60 + 30 / 3600)
+    assert c["altitude_m"] == pytest.approx(58.5)
+    assert c["time_utc"] == "2022-08-01T16:45:10.000Z" and c["source"] == "exif"
+    assert geo.capture_from_tags(None, {}, {}) is None
+
+
 def test_register_north_recovers_the_frame():
     """Camera centres = a rotated, scaled copy of their east/north positions plus 1 m of
     GPS noise: north, east and the scale come back; a flipped up fits the mirror better."""

@@ -26,7 +26,16 @@ from typing import Any
 import numpy as np
 from pydantic import ConfigDict
 
-from mvframe import Camera, DatasetAdapter, InputError, Params, RunContext, Scene, imageio
+from mvframe import (
+    Camera,
+    DatasetAdapter,
+    InputError,
+    Params,
+    RunContext,
+    Scene,
+    geo,
+    imageio,
+)
 
 from . import colmap_io
 from ._common import SPARSE_POINTS, unique_ids
@@ -246,6 +255,9 @@ class RawAdapter(DatasetAdapter):
             vmd: dict[str, Any] = {"raw": {"file": p.name}, "exposure": res["exposure"]}
             if model is None:
                 vmd["needs_poses"] = True
+            capture = geo.read_capture(p)  # TIFF-based RAWs (DNG, CR2, NEF...) carry EXIF
+            if capture is not None:
+                vmd["capture"] = capture
             scene.set_view_metadata(vid, **vmd)
         if model is not None:
             self._attach_points(scene, model, poses, files, ids, cameras, staging)

@@ -6,7 +6,8 @@ GPS date and time stamps, which are UTC) and where (EXIF GPS latitude, longitude
 altitude). Mapillary's capture apps write the same in a JSON ``ImageDescription``
 (``MAPCaptureTime``, read as UTC, ``MAPLatitude``, ...): lund's photos carry only that,
 and their shadows do not bear its time out (docs/relight.md). :func:`read_capture` reads
-either at import, into each view's ``metadata["capture"]``:
+either at import (JPEG, PNG, TIFF through PIL; the TIFF-based RAWs PIL does not open,
+DNG, CR2, NEF, through tifffile), into each view's ``metadata["capture"]``:
 
     {"time_utc": "2014-06-07T10:24:05.656Z", "latitude": 55.6981, "longitude": 13.1954,
      "altitude_m": 37.0, "gps_accuracy_m": 10.0, "utc_offset_s": 7200, "source": "mapillary"}
@@ -134,19 +135,74 @@ def _mapillary(description: Any) -> dict[str, Any]:
     return out
 
 
-def read_capture(path: str | Path) -> dict[str, Any] | None:
-    """The capture time (UTC) and GPS position a photo records (see the module docstring),
-    or None when it records neither (or is not a format PIL reads: EXR, raw)."""
+def _pil_tags(path: str | Path):
+    """(description, EXIF sub-IFD, GPS sub-IFD) by tag code, read by PIL; None when PIL
+    cannot open the file."""
     from PIL import Image
 
     try:
         with Image.open(path) as im:
             exif = im.getexif()
             exif_ifd = dict(exif.get_ifd(_EXIF_IFD))
-            gps = dict(exif.get_ifd(_GPS_IFD))
-            description = exif.get(_IMAGE_DESCRIPTION)
+            for tag in (_DATETIME_ORIGINAL, _OFFSET_TIME_ORIGINAL):  # TIFF/EP: in IFD0
+                if tag in exif:
+                    exif_ifd.setdefault(tag, exif[tag])
+            return exif.get(_IMAGE_DESCRIPTION), exif_ifd, dict(exif.get_ifd(_GPS_IFD))
     except Exception:  # noqa: BLE001 - any unreadable header means "no capture metadata"
         return None
+
+
+def tifffile_codes(tags: Mapping[str, Any], registry) -> dict[int, Any]:
+    """tifffile's EXIF or GPS sub-IFD (a dict by tag name, rationals as flat tuples
+    ``(num, den, num, den, ...)``) by tag code, rationals as ``(num, den)`` pairs (one pair
+    alone), as PIL gives them."""
+    out: dict[int, Any] = {}
+    for name, value in tags.items():
+        try:
+            code = int(registry[name])
+        except (KeyError, TypeError, ValueError):
+            continue
+        if code in (2, 4, 6, 7, 11) and isinstance(value, tuple) and value and \
+                len(value) % 2 == 0:
+            pairs = [(value[i], value[i + 1]) for i in range(0, len(value), 2)]
+            value = pairs[0] if len(pairs) == 1 else pairs
+        out[code] = value
+    return out
+
+
+def _tiff_tags(path: str | Path):
+    """The same as :func:`_pil_tags` through tifffile, for the TIFF-based RAW files PIL
+    does not open (DNG, CR2, NEF: CFA data); None when tifffile cannot read the file."""
+    try:
+        import tifffile
+
+        with tifffile.TiffFile(path) as tf:
+            tags = tf.pages[0].tags
+            exif = dict(tags["ExifTag"].value) if "ExifTag" in tags else {}
+            gps = dict(tags["GPSTag"].value) if "GPSTag" in tags else {}
+            ifd0 = {t.code: t.value for t in tags.values()
+                    if t.code in (_IMAGE_DESCRIPTION, _DATETIME_ORIGINAL, _OFFSET_TIME_ORIGINAL)}
+    except Exception:  # noqa: BLE001 - not a TIFF either: no capture metadata
+        return None
+    exif_ifd = tifffile_codes(exif, tifffile.TIFF.EXIF_TAGS)
+    for tag in (_DATETIME_ORIGINAL, _OFFSET_TIME_ORIGINAL):
+        if tag in ifd0:
+            exif_ifd.setdefault(tag, ifd0[tag])
+    return ifd0.get(_IMAGE_DESCRIPTION), exif_ifd, tifffile_codes(gps, tifffile.TIFF.GPS_TAGS)
+
+
+def read_capture(path: str | Path) -> dict[str, Any] | None:
+    """The capture time (UTC) and GPS position a photo records (see the module docstring),
+    or None when it records neither or neither PIL nor (for TIFF-based RAWs) tifffile
+    reads its header (EXR, a missing file)."""
+    found = _pil_tags(path) or _tiff_tags(path)
+    return None if found is None else capture_from_tags(*found)
+
+
+def capture_from_tags(description: Any, exif_ifd: Mapping[int, Any],
+                      gps: Mapping[int, Any]) -> dict[str, Any] | None:
+    """:func:`read_capture`'s record from the tags: the image description (Mapillary's
+    JSON), the EXIF sub-IFD and the GPS sub-IFD by tag code (rationals as ``(num, den)``)."""
     out: dict[str, Any] = {}
     lat = _dms(gps.get(2), gps.get(1, "N"), "S") if 2 in gps else None
     lon = _dms(gps.get(4), gps.get(3, "E"), "W") if 4 in gps else None
