@@ -348,3 +348,25 @@ def test_info_shows_the_capture(geo_room, room):
     plain = json.loads(run_cli("info", "--json", room).stdout)
     assert plain["capture"] == {"timed_views": 0, "placed_views": 0}
     assert "capture:" not in run_cli("info", room).stdout
+
+
+def test_sun_bench_against_the_capture_and_its_day(geo_room, room, tmp_path):
+    """`mvframe bench sun` on a geotagged scene without truth: both cues' estimates against
+    the capture's sun, and their distance to the day's sun path, which is never more than
+    the error against a sun on that path; the capture's own sun is on it."""
+    out = tmp_path / "sun.json"
+    p = run_cli("-q", "--threads", "2", "bench", "sun", "--scene", geo_room, "--json", out)
+    assert p.returncode == 0, p.stderr
+    data = json.loads(out.read_text())
+    assert data["reference"]["kind"] == "capture"
+    assert data["capture"]["time_utc"] == "2021-06-21T09:00:00.000Z"
+    for cue in ("detector", "luminance"):
+        r = data["results"][cue]
+        assert 0 <= r["day_path_distance_deg"] <= r["source_sun_error_deg"] + 0.5
+        assert 0 <= r["compass_azimuth_deg"] < 360 and r["seconds"] > 0
+    s = mvframe.Scene.load(geo_room)
+    ang, near = geo.nearest_on_day(s, geo.capture_sun(s).direction, "x", step_minutes=1.0)
+    assert ang < 0.2 and near.time_utc.startswith("2021-06-21T09:0")
+    # no reference at all: refused
+    p = run_cli("-q", "bench", "sun", "--scene", room)
+    assert p.returncode == 2 and "no reference sun" in p.stderr

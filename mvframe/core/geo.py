@@ -17,7 +17,8 @@ of precision; a local time without its UTC offset is not kept).
 
 :func:`solar_position` is the NOAA solar calculator's algorithm (after Meeus,
 *Astronomical Algorithms*): azimuth clockwise from true north and apparent elevation
-(with atmospheric refraction), to about 0.01 degree for years 1901-2099.
+(with atmospheric refraction). The tests check it against what needs no table: the noon
+elevations at the solstices and equinox to 0.05 degree, and the symmetry about true noon.
 
 :func:`register_north` finds north and east in the scene's frame: the cameras' centres
 projected on the horizon plane (normal to ``up``) are fitted to their GPS positions (local
@@ -301,8 +302,9 @@ def _refraction(el: float) -> float:
 def east_north(latitude: Sequence[float], longitude: Sequence[float],
                origin: tuple[float, float] | None = None) -> np.ndarray:
     """(N, 2) east and north metres of GPS positions from ``origin`` (default: their mean),
-    on the local tangent plane (an equirectangular approximation, well under a centimetre
-    over a few hundred metres)."""
+    on a sphere of the mean Earth radius (equirectangular): against the WGS84 ellipsoid
+    lengths are within 0.4 % and directions within 0.1 degree at mid latitudes, over the
+    few hundred metres of a capture."""
     lat = np.radians(np.asarray(latitude, dtype=np.float64))
     lon = np.radians(np.asarray(longitude, dtype=np.float64))
     lat0, lon0 = (np.radians(origin) if origin is not None
@@ -316,9 +318,9 @@ def east_north(latitude: Sequence[float], longitude: Sequence[float],
 class GeoRegistration:
     """North and east (unit (3,) world vectors on the horizon), ``up``; ``metres_per_unit``
     from the fit's scale; the fit's ``residual_m`` (RMS, metres), the positions'
-    ``spread_m`` (RMS distance from their mean), ``uncertainty_deg`` (residual over
-    spread), the ``views`` used, and ``reflected_residual_m``: the residual of the
-    mirror-image fit (smaller than ``residual_m`` when the scene's up is upside down).
+    ``spread_m`` (RMS distance from their mean), the ``views`` used, and
+    ``reflected_residual_m``: the residual of the mirror-image fit (smaller than
+    ``residual_m`` when the scene's up is upside down).
     ``uncertainty_deg`` is the rotation's standard error were the GPS errors independent
     (residual over spread over sqrt(N - 2)); a GPS that drifts along the walk makes the
     real error larger."""
@@ -359,7 +361,7 @@ def register_north(centres: np.ndarray, up: Sequence[float],
     """North and east in the scene's frame from camera ``centres`` (N, 3, scene units) and
     their GPS positions ``east_north_m`` (N, 2, metres), given the scene's ``up``.
 
-    ValueError when fewer than 3 positions are given or they do not span a line."""
+    ValueError when fewer than 3 positions are given or they all coincide."""
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
     q = np.asarray(east_north_m, dtype=np.float64).reshape(-1, 2)
     if len(c) != len(q) or len(c) < 3:
@@ -394,15 +396,15 @@ def register_north(centres: np.ndarray, up: Sequence[float],
 # -- the capture's sun -----------------------------------------------------------------------
 #: the GPS positions must spread over at least this many metres (RMS) to find north
 MIN_SPREAD_M = 10.0
-#: and the fit may miss them by at most this share of the spread (about 17 degrees)
+#: and the fit may miss them by at most this share of the spread (atan 0.3: 17 degrees)
 MAX_RELATIVE_RESIDUAL = 0.3
 
 
 @dataclass(frozen=True)
 class CaptureSun:
-    """The sun at the capture: unit ``direction`` (3,) in the scene's frame, its compass
-    ``azimuth_deg`` and ``elevation_deg``, the median capture ``time_utc`` (ISO), the mean
-    ``latitude`` / ``longitude``, and the :class:`GeoRegistration` that placed it."""
+    """The sun over a capture at ``time_utc`` (ISO): unit ``direction`` (3,) in the scene's
+    frame, its compass ``azimuth_deg`` and ``elevation_deg``, the views' mean ``latitude``
+    / ``longitude``, and the :class:`GeoRegistration` that placed it."""
 
     direction: np.ndarray
     azimuth_deg: float
@@ -508,14 +510,54 @@ def parse_scene_time(scene, text: str, what: str) -> datetime:
     hh, mm = int(m.group(1)), int(m.group(2))
     if hh > 23 or mm > 59:
         raise InputError(f"{what} {text!r}: not a time of day (HH:MM, 00:00-23:59)")
-    times = capture_times(scene)
-    offsets = [int(c["utc_offset_s"]) for v in scene.views
-               if "utc_offset_s" in (c := v.metadata.get("capture") or {})]
-    if not times or not offsets:
+    timed = bool(capture_times(scene))
+    if not timed or not any("utc_offset_s" in (v.metadata.get("capture") or {})
+                            for v in scene.views):
         raise RequirementError(f"{what} {text!r}: scene {scene.name!r}: the photos record "
-                               f"{'no capture time' if not times else 'no UTC offset'}, so "
+                               f"{'no UTC offset' if timed else 'no capture time'}, so "
                                "HH:MM has no day or zone; give an ISO time with its offset "
                                "such as 2014-06-07T17:00+02:00")
-    zone = timezone(timedelta(seconds=sorted(offsets)[len(offsets) // 2]))
-    day = times[len(times) // 2].astimezone(zone)
-    return day.replace(hour=hh, minute=mm, second=0, microsecond=0).astimezone(UTC)
+    midnight, _ = capture_day(scene, what)
+    return midnight.replace(hour=hh, minute=mm).astimezone(UTC)
+
+
+def capture_day(scene, what: str) -> tuple[datetime, timezone]:
+    """Local midnight (aware) of the capture's day and its zone: the median capture time in
+    the photos' median UTC offset (UTC when they record none). RequirementError when no
+    view records its capture time."""
+    times = capture_times(scene)
+    if not times:
+        raise RequirementError(f"{what}: scene {scene.name!r}: no view records its capture "
+                               "time")
+    offsets = sorted(int(c["utc_offset_s"]) for v in scene.views
+                     if "utc_offset_s" in (c := v.metadata.get("capture") or {}))
+    zone = timezone(timedelta(seconds=offsets[len(offsets) // 2] if offsets else 0))
+    local = times[len(times) // 2].astimezone(zone)
+    return local.replace(hour=0, minute=0, second=0, microsecond=0), zone
+
+
+def nearest_on_day(scene, direction: np.ndarray, what: str,
+                   step_minutes: float = 2.0) -> tuple[float, CaptureSun]:
+    """The angle (degrees) from ``direction`` (a unit world vector) to the nearest position
+    the sun took above the horizon on the capture's day (:func:`capture_day`), sampled every
+    ``step_minutes``, and the sun there. A truth-free bound on a sun estimate's error where
+    the date is right but perhaps not the hour. RequirementError as :func:`register_scene`
+    or when no view records its time."""
+    midnight, _ = capture_day(scene, what)
+    reg, la, lo = register_scene(scene, what)
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    best: tuple[float, datetime, float, float] | None = None
+    for k in range(int(round(24 * 60 / step_minutes)) + 1):
+        t = midnight + timedelta(minutes=k * step_minutes)
+        az, el = solar_position(t, la, lo)
+        if el <= 0.0:
+            continue
+        ang = math.degrees(math.acos(max(-1.0, min(1.0, float(reg.direction(az, el) @ d)))))
+        if best is None or ang < best[0]:
+            best = (ang, t, az, el)
+    if best is None:
+        raise InputError(f"{what}: the sun did not rise on the capture's day over scene "
+                         f"{scene.name!r}")
+    ang, t, az, el = best
+    return ang, CaptureSun(direction=reg.direction(az, el), azimuth_deg=az, elevation_deg=el,
+                           time_utc=iso_utc(t), latitude=la, longitude=lo, registration=reg)

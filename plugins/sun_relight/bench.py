@@ -159,3 +159,71 @@ class RelightBenchmark(mvframe.Benchmark):
         if missing:
             out["missing_weights"] = missing
         return out
+
+
+class SunBenchParams(mvframe.Params):
+    views: int = Field(6, ge=1, description="views the estimate reads (its max_views)")
+
+
+class SunBenchmark(mvframe.Benchmark):
+    """``--source-sun auto`` against a reference sun, with each cue (the shadow detector,
+    the log luminance): the synthetic truth (``metadata.synth.suns[0]``, else
+    ``lighting.sun``), or on a real capture the sun of its recorded time and place
+    (``mvframe.geo.capture_sun``). Where the views record their time and GPS position it
+    also gives ``day_path_distance_deg``: the angle to the nearest position the sun took on
+    the capture's day, a bound that needs the date but not the hour."""
+
+    name = "sun"
+    summary = "--source-sun auto vs the truth or the capture's recorded sun, both cues"
+    Params = SunBenchParams
+
+    def run(self, scene_path: Path, params: SunBenchParams,
+            ctx: mvframe.RunContext) -> dict[str, Any]:
+        from .sun import az_el_from_direction, sun_frame
+
+        scene = mvframe.Scene.load(scene_path)
+        if not scene.has_proxy:
+            raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
+                                           "reconstruct` on it first")
+        reference, ref_name, capture = None, None, None
+        suns = scene.metadata.get("synth", {}).get("suns", [])
+        if suns:
+            reference, ref_name = np.asarray(suns[0]["direction"], float), "truth"
+        elif scene.lighting.sun is not None:
+            reference, ref_name = np.asarray(scene.lighting.sun.direction, float), "lighting"
+        geotagged = bool(mvframe.geo.capture_times(scene))
+        if geotagged:
+            try:
+                capture = mvframe.geo.capture_sun(scene, "bench sun")
+            except mvframe.InputError:
+                geotagged = False
+        if reference is None and capture is not None:
+            reference, ref_name = capture.direction, "capture"
+        if reference is None:
+            raise mvframe.InputError(f"--scene {scene_path}: no reference sun (no synthetic "
+                                     "truth, lighting.sun, or capture time and GPS)")
+        frame = sun_frame(scene)
+        results: dict[str, dict[str, Any]] = {}
+        for cue in ("detector", "luminance"):
+            t0 = time.perf_counter()
+            est = estimate_source_sun(scene, ctx, cue=cue, max_views=params.views)
+            r: dict[str, Any] = {
+                "source_sun_error_deg": angle_between_deg(est.direction, reference),
+                "seconds": time.perf_counter() - t0,
+                "azimuth_deg": est.azimuth_deg, "elevation_deg": est.elevation_deg}
+            if geotagged:
+                ang, near = mvframe.geo.nearest_on_day(scene, est.direction, "bench sun")
+                reg = capture.registration
+                d = est.direction
+                r.update(day_path_distance_deg=ang, day_path_nearest_utc=near.time_utc,
+                         compass_azimuth_deg=float(np.degrees(np.arctan2(
+                             d @ reg.east, d @ reg.north)) % 360.0))
+            results[cue] = r
+        out: dict[str, Any] = {
+            "scene": str(scene_path), "ours": "detector", "results": results,
+            "reference": {"kind": ref_name,
+                          "az_el": list(az_el_from_direction(frame, reference))},
+            "views": params.views}
+        if capture is not None:
+            out["capture"] = capture.summary()
+        return out

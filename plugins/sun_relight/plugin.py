@@ -36,6 +36,6 @@ def mvframe_trainers():
 
 @hookimpl
 def mvframe_benchmarks():
-    from .bench import RelightBenchmark
+    from .bench import RelightBenchmark, SunBenchmark
 
-    return [RelightBenchmark]
+    return [RelightBenchmark, SunBenchmark]

@@ -37,8 +37,9 @@ from .editor import (
 class RelightRenderParams(mvframe.Params):
     sun: str = Field(description=SUN_HELP)
     cloudiness: float = Field(0.0, ge=0, le=1, description="0 sunny ... 1 overcast")
-    source_sun: str | None = Field(None, description="the captured sun: AZ,EL, 'auto' or "
-                                   "'capture' (default: the scene's lighting.sun)")
+    source_sun: str | None = Field(None, description="the captured sun: AZ,EL, 'auto', "
+                                   "'capture' or a time as for --sun (default: the scene's "
+                                   "lighting.sun)")
     source_from_shadow: str | None = Field(None, description="the captured sun from a caster "
                                            "point and its shadow: X,Y,Z:X,Y,Z")
     auto_cue: AutoCue = Field("detector", description=AUTO_CUE_HELP)
