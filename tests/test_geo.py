@@ -164,6 +164,7 @@ def test_register_north_recovers_the_frame():
     # the direction of a compass azimuth and elevation
     d = r.direction(90.0, 0.0)
     assert d @ east_w > 0.999
+    assert r.compass(r.direction(123.0, 45.0)) == pytest.approx((123.0, 45.0))
     flipped = geo.register_north(centres, [0, 0, -1], noisy)
     assert flipped.reflected_residual_m < flipped.residual_m
     with pytest.raises(ValueError, match="at least 3"):

@@ -302,9 +302,9 @@ def _refraction(el: float) -> float:
 def east_north(latitude: Sequence[float], longitude: Sequence[float],
                origin: tuple[float, float] | None = None) -> np.ndarray:
     """(N, 2) east and north metres of GPS positions from ``origin`` (default: their mean),
-    on a sphere of the mean Earth radius (equirectangular): against the WGS84 ellipsoid
-    lengths are within 0.4 % and directions within 0.1 degree at mid latitudes, over the
-    few hundred metres of a capture."""
+    on a sphere of the mean Earth radius (equirectangular). Against WGS84's radii of
+    curvature, lengths are within 0.35 % and directions within 0.13 degree between 35 and
+    56 degrees of latitude (computed at 35, 45 and 55.7)."""
     lat = np.radians(np.asarray(latitude, dtype=np.float64))
     lon = np.radians(np.asarray(longitude, dtype=np.float64))
     lat0, lon0 = (np.radians(origin) if origin is not None
@@ -341,6 +341,14 @@ class GeoRegistration:
         d = (math.cos(e) * (math.cos(a) * self.north + math.sin(a) * self.east)
              + math.sin(e) * self.up)
         return d / np.linalg.norm(d)
+
+    def compass(self, direction: np.ndarray) -> tuple[float, float]:
+        """The compass azimuth in [0, 360) and elevation (degrees) of a world direction:
+        the inverse of :meth:`direction`."""
+        d = np.asarray(direction, dtype=np.float64).reshape(3)
+        d = d / np.linalg.norm(d)
+        az = math.degrees(math.atan2(float(d @ self.east), float(d @ self.north))) % 360.0
+        return az, math.degrees(math.asin(max(-1.0, min(1.0, float(d @ self.up)))))
 
 
 def _fit_2d(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, float, float]:

@@ -43,6 +43,12 @@ def _true_mask(folder: Path, sun: str, view_id: str) -> np.ndarray | None:
     return mvframe.imageio.read_mask(p, what=f"gt shadow {sun}").astype(np.float32)
 
 
+def _require_proxy(scene: mvframe.Scene, scene_path: Path) -> None:
+    if not scene.has_proxy:
+        raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
+                                       "reconstruct` on it first")
+
+
 class RelightBenchmark(mvframe.Benchmark):
     """Relighting against synthetic truth; run it on a held-out scene after
     `mvframe reconstruct`, so every input comes from the MVS proxy."""
@@ -60,9 +66,7 @@ class RelightBenchmark(mvframe.Benchmark):
         if gt is None or len(suns) < 2:
             raise mvframe.InputError(f"--scene {scene_path}: needs a synthetic scene with at "
                                      "least 2 suns (mvframe synth outdoor) and its gt/")
-        if not scene.has_proxy:
-            raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
-                                           "reconstruct` on it first")
+        _require_proxy(scene, scene_path)
         from .data import gt_layer  # torch: on use
         from .network import load_weights, predict
 
@@ -182,9 +186,7 @@ class SunBenchmark(mvframe.Benchmark):
         from .sun import az_el_from_direction, sun_frame
 
         scene = mvframe.Scene.load(scene_path)
-        if not scene.has_proxy:
-            raise mvframe.RequirementError(f"--scene {scene_path} has no proxy: run `mvframe "
-                                           "reconstruct` on it first")
+        _require_proxy(scene, scene_path)
         reference, ref_name, capture = None, None, None
         suns = scene.metadata.get("synth", {}).get("suns", [])
         if suns:
@@ -213,11 +215,8 @@ class SunBenchmark(mvframe.Benchmark):
                 "azimuth_deg": est.azimuth_deg, "elevation_deg": est.elevation_deg}
             if geotagged:
                 ang, near = mvframe.geo.nearest_on_day(scene, est.direction, "bench sun")
-                reg = capture.registration
-                d = est.direction
                 r.update(day_path_distance_deg=ang, day_path_nearest_utc=near.time_utc,
-                         compass_azimuth_deg=float(np.degrees(np.arctan2(
-                             d @ reg.east, d @ reg.north)) % 360.0))
+                         compass_azimuth_deg=capture.registration.compass(est.direction)[0])
             results[cue] = r
         out: dict[str, Any] = {
             "scene": str(scene_path), "ours": "detector", "results": results,

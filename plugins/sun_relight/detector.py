@@ -37,7 +37,7 @@ from torch import nn
 
 from mvframe import InputError
 
-from .network import ResnetGenerator, atomic_write, encode, read_safetensors
+from .network import ResnetGenerator, encode, read_safetensors, write_model_file
 
 DETECTOR_FORMAT = "mvframe.sun_relight.shadow_detector"
 DETECTOR_VERSION = 1
@@ -94,13 +94,7 @@ def detector_losses(model: ShadowDetector, batch: dict[str, torch.Tensor]
 def save_detector(model: ShadowDetector, path: str | Path,
                   metadata: dict[str, Any] | None = None) -> None:
     """Write the detector's weights (atomically) with its config and ``metadata``."""
-    from safetensors.torch import save_file
-
-    header = {"format": DETECTOR_FORMAT, "version": str(DETECTOR_VERSION),
-              "config": json.dumps(model.config.to_dict()),
-              "metadata": json.dumps(metadata or {}, default=str)}
-    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    atomic_write(Path(path), lambda tmp: save_file(tensors, str(tmp), metadata=header))
+    write_model_file(model, path, DETECTOR_FORMAT, DETECTOR_VERSION, metadata)
 
 
 def load_detector(path: str | Path) -> tuple[ShadowDetector, dict[str, Any]]:

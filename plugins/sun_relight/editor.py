@@ -7,7 +7,7 @@ import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -58,11 +58,18 @@ def timed_sun(scene, text: str | None, option: str):
                               option)
 
 
-def target_sun_of(scene, text: str) -> np.ndarray:
-    """``--sun``: AZ,EL in the scene's sun frame, or the sun at a time (:func:`timed_sun`)."""
+def resolve_target(scene, text: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """``--sun``: AZ,EL in the scene's sun frame, or the sun at a time (:func:`timed_sun`);
+    and what the relit scene records of where it came from (``target_sun_time``)."""
     timed = timed_sun(scene, text, "--sun")
-    return timed.direction if timed is not None else \
-        sun_from_text(sun_frame(scene), text, "--sun")
+    if timed is not None:
+        return timed.direction, {"target_sun_time": timed.summary()}
+    return sun_from_text(sun_frame(scene), text, "--sun"), {}
+
+
+def target_sun_of(scene, text: str) -> np.ndarray:
+    """The direction of :func:`resolve_target`."""
+    return resolve_target(scene, text)[0]
 
 
 class RelightParams(mvframe.Params):
@@ -90,27 +97,34 @@ class RelightParams(mvframe.Params):
         return check_sun_text(v)
 
 
-def source_sun_of(scene, params, ctx) -> np.ndarray:
+def resolve_source(scene, params, ctx) -> tuple[np.ndarray, dict[str, Any]]:
     """The captured sun (unit world vector) from ``params``' source options (editor or
-    renderer params), in the order of docs/relight.md."""
+    renderer params), in the order of docs/relight.md; and what the relit scene records
+    of where it came from (``source_sun_capture`` or ``source_sun_time``)."""
     frame = sun_frame(scene)
     if params.source_from_shadow is not None:
         caster, shadow = parse_shadow_pair(params.source_from_shadow)
-        return sun_from_shadow_pair(caster, shadow, frame)
+        return sun_from_shadow_pair(caster, shadow, frame), {}
     if params.source_sun == "auto":
-        return estimate_source_sun(scene, ctx, cue=params.auto_cue).direction
+        return estimate_source_sun(scene, ctx, cue=params.auto_cue).direction, {}
     if params.source_sun == "capture":
-        return mvframe.geo.capture_sun(scene).direction
+        cs = mvframe.geo.capture_sun(scene)
+        return cs.direction, {"source_sun_capture": cs.summary()}
     if (timed := timed_sun(scene, params.source_sun, "--source-sun")) is not None:
-        return timed.direction
+        return timed.direction, {"source_sun_time": timed.summary()}
     if params.source_sun is not None:
-        return sun_from_text(frame, params.source_sun, "--source-sun")
+        return sun_from_text(frame, params.source_sun, "--source-sun"), {}
     if scene.lighting.sun is None:
         raise mvframe.RequirementError(
             "relight: the scene records no sun direction: give --source-sun AZ,EL, "
             "--source-sun auto, --source-sun capture or --source-from-shadow X,Y,Z:X,Y,Z")
     return check_above_horizon(frame, np.asarray(scene.lighting.sun.direction),
-                               "the scene's sun")
+                               "the scene's sun"), {}
+
+
+def source_sun_of(scene, params, ctx) -> np.ndarray:
+    """The direction of :func:`resolve_source`."""
+    return resolve_source(scene, params, ctx)[0]
 
 
 def check_source(scene, params) -> None:
@@ -216,8 +230,8 @@ class Relight(mvframe.Editor):
 
     def apply(self, scene, params: RelightParams, ctx) -> mvframe.Scene:
         frame = sun_frame(scene)
-        target = target_sun_of(scene, params.sun)
-        source = source_sun_of(scene, params, ctx)
+        target, target_record = resolve_target(scene, params.sun)
+        source, source_record = resolve_source(scene, params, ctx)
         from .network import load_weights  # torch: imported on use, not at registration
 
         wfile = weights_file(params)
@@ -238,15 +252,8 @@ class Relight(mvframe.Editor):
                                    "target_sun_az_el": self._az_el(frame, params.sun,
                                                                    target),
                                    "cloudiness": params.cloudiness,
-                                   "weights": meta.get("name", wfile.name)}
-        record = out.metadata["relight"]
-        if (timed := timed_sun(scene, params.sun, "--sun")) is not None:
-            record["target_sun_time"] = timed.summary()
-        if params.source_from_shadow is None and params.source_sun == "capture":
-            record["source_sun_capture"] = mvframe.geo.capture_sun(scene).summary()
-        elif params.source_from_shadow is None and \
-                (timed := timed_sun(scene, params.source_sun, "--source-sun")) is not None:
-            record["source_sun_time"] = timed.summary()
+                                   "weights": meta.get("name", wfile.name),
+                                   **target_record, **source_record}
         if params.sun_path is not None:
             self._timelapse(scene, out, params, source, model, ctx)
         return out

@@ -311,14 +311,21 @@ def save_weights(model: SunRelightNet, path: str | Path,
     """Write ``model``'s weights to a safetensors file (atomically), with a JSON header:
     ``format``, ``version``, ``config`` (:class:`NetConfig`) and ``metadata`` (free JSON:
     the training command, data, duration, steps...)."""
+    write_model_file(model, path, WEIGHTS_FORMAT, WEIGHTS_VERSION, metadata)
+
+
+def write_model_file(model: nn.Module, path: str | Path, fmt: str, version: int,
+                     metadata: dict[str, Any] | None = None) -> None:
+    """The weights file of a model with a ``config`` (``to_dict``): its tensors and the
+    JSON header ``format`` ``fmt``, ``version``, ``config``, ``metadata``, written
+    atomically (the relighting net's and the shadow detector's files)."""
     from safetensors.torch import save_file
 
-    path = Path(path)
-    header = {"format": WEIGHTS_FORMAT, "version": str(WEIGHTS_VERSION),
+    header = {"format": fmt, "version": str(version),
               "config": json.dumps(model.config.to_dict()),
               "metadata": json.dumps(metadata or {}, default=str)}
     tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata=header))
+    atomic_write(Path(path), lambda tmp: save_file(tensors, str(tmp), metadata=header))
 
 
 def atomic_write(path: Path, write) -> None:
