@@ -449,3 +449,35 @@ def test_a_level_with_the_coarser_levels_grid_reuses_its_fill(box_room, tmp_path
     assert 0 < runs[True][0] < runs[False][0]
     for vid, image in runs[True][1].items():
         assert np.array_equal(image, runs[False][1][vid])
+
+
+def test_view_masks_keep_each_mask_as_the_bits_of_its_box(box_room, tmp_path):
+    path, _, drawn = box_room
+    scene = RunContext(cache_dir=tmp_path / "cache").derive(Scene.load(path), "test")
+    for vid, m in drawn.items():
+        scene.set_mask(vid, "remove", m)
+    rng = np.random.default_rng(0)
+    masks = {"a": np.zeros((768, 1024), bool), "b": np.zeros((768, 1024), bool),
+             "c": np.zeros((3, 5), bool)}
+    masks["a"][300:420, 500:700] = rng.random((120, 200)) < 0.7  # an object with holes
+    masks["b"][-1, -1] = True  # a corner pixel
+    vm = selection.ViewMasks(masks)
+    assert list(vm) == ["a", "b", "c"] and len(vm) == 3
+    for k, m in masks.items():
+        got = vm[k]
+        assert got.dtype == bool and got.shape == m.shape and np.array_equal(got, m)
+        assert vm.count(k) == int(m.sum())
+    # the 120 x 200 box's bits, a byte for the corner, nothing for the empty mask
+    assert vm.nbytes == 120 * 200 // 8 + 1
+    got = vm["a"]
+    got[:] = True  # reading gives a copy: the stored mask is not changed through it
+    assert np.array_equal(vm["a"], masks["a"])
+    vm["c"] = vm["c"] | np.eye(3, 5, dtype=bool)  # the editor's union with a dark band
+    assert vm.count("c") == 3 and vm.get("missing") is None
+    del vm["b"]
+    assert "b" not in vm
+    # the selections return them: the scene's layer, dilated one view at a time
+    layer = selection.layer_masks(scene, "remove", 3)
+    assert isinstance(layer, selection.ViewMasks) and len(layer) == len(scene)
+    for vid, m in drawn.items():
+        assert np.array_equal(layer[vid], selection.dilate(m, 3))

@@ -19,7 +19,7 @@ from . import patchmatch
 from .editor import Inpaint, InpaintParams
 from .proxyfill import Cleaning, clean_proxy
 from .reproject import Source, cleaned_depth, reproject_fill
-from .selection import dilate, layer_masks
+from .selection import layer_masks
 from .shading import Shadows
 
 #: the methods ``--methods`` may name: ours and the three baselines
@@ -239,7 +239,7 @@ class InpaintBenchmark(mvframe.Benchmark):
             work = ctx.derive(scene, "bench-inpaint")
             work.set_proxy(mvframe.Proxy.load(gt / "mesh.ply"))
             scene = work
-        masks = {k: dilate(m, params.dilate) for k, m in layer_masks(scene, params.layer).items()}
+        masks = layer_masks(scene, params.layer, params.dilate)
         if not masks:
             raise mvframe.InputError(f"--scene {scene_path}: no {params.layer!r} mask layer")
         ids = [v.id for v in scene.views if v.id in masks]

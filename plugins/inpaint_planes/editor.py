@@ -162,8 +162,8 @@ class Inpaint(mvframe.Editor):
                  [float(x) if np.isfinite(x) else None for x in scores],
                  "groups": 0, "reprojected_pixels": 0, "plane_pixels": 0,
                  "membrane_pixels": 0, "shadow_views": len(shaded.vids),
-                 "contact_pixels": int(sum(d.sum() for d in contact.values())),
-                 "cast_pixels": int(sum(d.sum() for d in cast.values())),
+                 "contact_pixels": sum(contact.count(v) for v in contact),
+                 "cast_pixels": sum(cast.count(v) for v in cast),
                  "sun_sky_ratio": shaded.k.tolist() if shaded.k is not None else None,
                  "shadow_fill": shaded.trusted}
         worker = ctx.worker()
@@ -221,7 +221,7 @@ class Inpaint(mvframe.Editor):
         return out
 
     # -- stages --------------------------------------------------------------------------
-    def _masks(self, scene, params: InpaintParams, ctx) -> dict[str, np.ndarray]:
+    def _masks(self, scene, params: InpaintParams, ctx) -> selection.ViewMasks:
         if params.select_box is not None:
             m = selection.box_masks(scene, params.select_box, ctx)
         elif params.select_mesh is not None:
@@ -230,8 +230,10 @@ class Inpaint(mvframe.Editor):
             drawn = mvframe.imageio.read_mask(params.mask, what="--mask")
             m = selection.lifted_masks(scene, params.mask_view, drawn, ctx)
         else:
-            m = selection.layer_masks(scene, params.layer)
-        return {vid: selection.dilate(mask, params.dilate) for vid, mask in m.items()}
+            return selection.layer_masks(scene, params.layer, params.dilate)
+        for vid in m:
+            m[vid] = selection.dilate(m[vid], params.dilate)
+        return m
 
     def _shading(self, scene, out, params: InpaintParams, masks, cleaned, removed, units,
                  ctx) -> _Shaded:
@@ -276,24 +278,23 @@ class Inpaint(mvframe.Editor):
         return done
 
     def _contact(self, scene, out, params: InpaintParams, masks, planes: list[Plane],
-                 cleaned, removed, shaded: _Shaded, units, ctx) -> dict[str, np.ndarray]:
+                 cleaned, removed, shaded: _Shaded, units, ctx) -> selection.ViewMasks:
         """Each view's contact shadow of the removed objects (shading.contact_shadow), on
         the images as the shading stage left them: pixels to add to the targets."""
         ground = next((p for p in planes if p.is_ground), None)
         if params.shadows == "keep" or ground is None or not len(removed.faces):
-            return {}
+            return selection.ViewMasks()
         fp = shading.footprint(removed, ground, units(shading.CONTACT_HEIGHT_M))
         if not len(fp):
-            return {}
-        vids = [v.id for v in scene.views if masks.get(v.id) is not None]
-        tasks = [shading.ContactTask(
+            return selection.ViewMasks()
+        vids = [v.id for v in scene.views if v.id in masks]
+        return _map_masks(ctx, shading.contact_shadow, vids, lambda v: shading.ContactTask(
             out.view(v) if v in shaded.vids else scene.view(v), masks[v], ground, cleaned,
-            fp, units(shading.CONTACT_REACH_M), units(shading.CONTACT_NEAR_M)) for v in vids]
-        res = ctx.map(shading.contact_shadow, tasks, label="inpaint contact shadows")
-        return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
+            fp, units(shading.CONTACT_REACH_M), units(shading.CONTACT_NEAR_M)),
+            "inpaint contact shadows")
 
     def _cast(self, scene, out, params: InpaintParams, masks, planes: list[Plane],
-              cleaned, removed, shaded: _Shaded, units, ctx) -> dict[str, np.ndarray]:
+              cleaned, removed, shaded: _Shaded, units, ctx) -> selection.ViewMasks:
         """With ``--shadows remove``, each view's share of the removed objects' cast shadow
         that their proxy misses (shading.cast_shadow), on the images as the shading stage
         left them: pixels to add to the targets, in every view (a view may show the
@@ -302,16 +303,14 @@ class Inpaint(mvframe.Editor):
         sun = scene.lighting.sun
         if params.shadows != "remove" or sun is None or ground is None \
                 or not len(removed.faces):
-            return {}
+            return selection.ViewMasks()
         d = np.asarray(sun.direction, float)  # a unit vector (the scene's Sun checks it)
-        vids = [v.id for v in scene.views]
-        tasks = [shading.CastTask(
+        return _map_masks(ctx, shading.cast_shadow, [v.id for v in scene.views],
+                          lambda v: shading.CastTask(
             out.view(v) if v in shaded.vids else scene.view(v), masks.get(v), ground,
             cleaned, removed.vertices, d, units(shading.CAST_MARGIN_M),
             units(shading.CAST_HEIGHT_M), units(shading.CAST_RING_M), units(shading.CAST_CELL_M),
-            units(shading.CONTACT_NEAR_M), units(shading.OFFSET_M)) for v in vids]
-        res = ctx.map(shading.cast_shadow, tasks, label="inpaint cast shadows")
-        return {v: r for v, r in zip(vids, res, strict=True) if r is not None}
+            units(shading.CONTACT_NEAR_M), units(shading.OFFSET_M)), "inpaint cast shadows")
 
     def _planes(self, scene: mvframe.Scene, masks: dict[str, np.ndarray],
                 params: InpaintParams, units: mvframe.units.Units, near: float,
@@ -359,6 +358,23 @@ def _batch(ctx: mvframe.RunContext) -> int:
     return 2 * ctx.workers
 
 
+def _map_masks(ctx: mvframe.RunContext, fn, vids: list[str], task, label: str
+               ) -> selection.ViewMasks:
+    """``fn(task(vid))`` for each view through the executor, a batch (:func:`_batch`) at a
+    time, the results that are not None kept as :class:`selection.ViewMasks`: only a
+    batch's tasks (each with its view's mask) and full-size results are held at once."""
+    out = selection.ViewMasks()
+    tracker = ctx.progress.track(label, len(vids))
+    step = _batch(ctx)
+    for i in range(0, len(vids), step):
+        batch = vids[i:i + step]
+        res = ctx.map(fn, [task(v) for v in batch], tracker=tracker)
+        for vid, r in zip(batch, res, strict=True):
+            if r is not None:
+                out[vid] = r
+    return out
+
+
 def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
     """Whether the write-back's numba kernels may run in several threads at once: not with
     numba's fallback ``workqueue`` threading layer (no OpenMP or TBB on the machine), which
@@ -383,7 +399,7 @@ class _Shaded:
     vids: set[str]
     k: np.ndarray | None
     trusted: bool | None
-    fill: dict[str, np.ndarray] = field(default_factory=dict)
+    fill: selection.ViewMasks = field(default_factory=selection.ViewMasks)
 
 
 @dataclass(frozen=True)

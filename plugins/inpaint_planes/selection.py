@@ -4,6 +4,7 @@ visibility, or a mask drawn in one view lifted to 3D and reprojected into all vi
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping, MutableMapping
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,55 @@ MESH_TOLERANCE_M = 0.10
 #: LIFT_SPACINGS times the drawn mask's pixel spacing on the surface where that is larger
 LIFT_TOLERANCE_M = 0.10
 LIFT_SPACINGS = 1.5
+
+
+class ViewMasks(MutableMapping[str, np.ndarray]):
+    """Bool masks by view id, each kept as the bits of its bounding box (``np.packbits``):
+    a selection over a 300-view capture holds a few megabytes, not 300 full-size arrays.
+    Reading a view gives a new full-size (H, W) bool array; writing one stores a copy."""
+
+    def __init__(self, items: Mapping[str, np.ndarray] | None = None):
+        self._store: dict[str, tuple[tuple[int, int], tuple[int, int, int, int], np.ndarray]] = {}
+        for key, mask in (items or {}).items():
+            self[key] = mask
+
+    def __setitem__(self, key: str, mask: np.ndarray) -> None:
+        m = np.asarray(mask, bool)
+        if m.ndim != 2:
+            raise ValueError(f"mask of view {key!r}: shape {m.shape}, not (H, W)")
+        rows = np.flatnonzero(m.any(axis=1))
+        if not len(rows):
+            self._store[key] = (m.shape, (0, 0, 0, 0), np.zeros(0, np.uint8))
+            return
+        cols = np.flatnonzero(m.any(axis=0))
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        self._store[key] = (m.shape, (r0, r1, c0, c1), np.packbits(m[r0:r1, c0:c1]))
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        shape, (r0, r1, c0, c1), bits = self._store[key]
+        out = np.zeros(shape, bool)
+        if r1 > r0:
+            n = (r1 - r0) * (c1 - c0)
+            out[r0:r1, c0:c1] = np.unpackbits(bits, count=n).reshape(r1 - r0, c1 - c0)
+        return out
+
+    def __delitem__(self, key: str) -> None:
+        del self._store[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._store)
+
+    def __len__(self) -> int:
+        return len(self._store)
+
+    def count(self, key: str) -> int:
+        """The selected pixels of a view, without unpacking it."""
+        return int(np.unpackbits(self._store[key][2]).sum())
+
+    @property
+    def nbytes(self) -> int:
+        """The bytes the masks take here."""
+        return sum(bits.nbytes for _, _, bits in self._store.values())
 
 
 def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:
@@ -38,7 +88,7 @@ def _proxy_points(scene: mvframe.Scene, view: mvframe.View, ctx: mvframe.RunCont
 
 
 def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunContext,
-              view_ids: list[str] | None = None) -> dict[str, np.ndarray]:
+              view_ids: list[str] | None = None) -> ViewMasks:
     """Per-view masks of what is seen inside the axis-aligned box (x0, y0, z0, x1, y1, z1),
     with visibility through the proxy: a pixel is selected when its ray enters the box
     before it meets the proxy (or meets none), as if the box were solid.
@@ -61,7 +111,7 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
             + (f" and {len(inside) - 1} more" if len(inside) > 1 else "")
             + " (all of its pixels would be selected); make the box smaller")
     tol = mvframe.units.scene_units(scene)(BOX_TOLERANCE_M)
-    out = {}
+    out = ViewMasks()
     for v in views:
         o, d = v.camera.rays()
         # distance along each unit ray to the proxy point it sees (inf: none)
@@ -76,7 +126,7 @@ def box_masks(scene: mvframe.Scene, box: tuple[float, ...], ctx: mvframe.RunCont
 
 
 def mesh_masks(scene: mvframe.Scene, mesh_path: Path, ctx: mvframe.RunContext,
-               tolerance: float | None = None) -> dict[str, np.ndarray]:
+               tolerance: float | None = None) -> ViewMasks:
     """Per-view masks of the proxy surface within ``tolerance`` (scene units; default
     :data:`MESH_TOLERANCE_M`) of a selection mesh (a closed mesh: points inside it are
     selected too)."""
@@ -99,7 +149,7 @@ def mesh_masks(scene: mvframe.Scene, mesh_path: Path, ctx: mvframe.RunContext,
     rs = o3d.t.geometry.RaycastingScene()
     rs.add_triangles(o3d.core.Tensor((m.vertices - centre).astype(np.float32)),
                      o3d.core.Tensor(np.asarray(m.faces, np.uint32)))
-    out = {}
+    out = ViewMasks()
     for v in scene.views:
         X = _proxy_points(scene, v, ctx)
         ok = np.isfinite(X[..., 0])
@@ -116,7 +166,7 @@ def mesh_masks(scene: mvframe.Scene, mesh_path: Path, ctx: mvframe.RunContext,
 
 def lifted_masks(scene: mvframe.Scene, view_id: str, mask: np.ndarray,
                  ctx: mvframe.RunContext, tolerance: float | None = None
-                 ) -> dict[str, np.ndarray]:
+                 ) -> ViewMasks:
     """A mask drawn in one view, lifted to 3D through the proxy and reprojected: a pixel of
     another view is selected when its proxy point lies within ``tolerance`` of a lifted
     point (so occluded parts of the object are not selected). ``tolerance`` is in scene
@@ -144,7 +194,7 @@ def lifted_masks(scene: mvframe.Scene, view_id: str, mask: np.ndarray,
                         LIFT_SPACINGS * spacing)
     tol = tolerance
     tree = cKDTree(pts)
-    out = {view_id: mask.copy()}
+    out = ViewMasks({view_id: mask})
     for v in scene.views:
         if v.id == view_id:
             continue
@@ -158,6 +208,11 @@ def lifted_masks(scene: mvframe.Scene, view_id: str, mask: np.ndarray,
     return out
 
 
-def layer_masks(scene: mvframe.Scene, layer: str) -> dict[str, np.ndarray]:
-    """The existing mask layer of every view that has it."""
-    return {v.id: m for v in scene.views if (m := v.mask(layer)) is not None}
+def layer_masks(scene: mvframe.Scene, layer: str, pixels: int = 0) -> ViewMasks:
+    """The existing mask layer of every view that has it, dilated by ``pixels``; one view
+    is read at a time."""
+    out = ViewMasks()
+    for v in scene.views:
+        if (m := v.mask(layer)) is not None:
+            out[v.id] = dilate(m, pixels)
+    return out
