@@ -178,7 +178,7 @@ def _tiff_tags(path: str | Path):
         import tifffile
 
         with tifffile.TiffFile(path) as tf:
-            tags = tf.pages[0].tags
+            tags = tf.pages.first.tags  # the first IFD, always a page (not a frame)
             exif = dict(tags["ExifTag"].value) if "ExifTag" in tags else {}
             gps = dict(tags["GPSTag"].value) if "GPSTag" in tags else {}
             ifd0 = {t.code: t.value for t in tags.values()
