@@ -116,6 +116,30 @@ def test_run_context_map_reports_progress(capsys):
     assert "squares: 3/3" in err
 
 
+def test_run_context_imap_holds_a_window_of_tasks_and_results(capsys):
+    ctx = mvframe.RunContext.create(executor="threads", threads=2)
+    built, held = [], []
+
+    def tasks():  # a generator: each task is built only when its window is sent
+        for i in range(11):
+            built.append(i)
+            yield i
+
+    try:
+        assert ctx.window == 4
+        out = []
+        for r in ctx.imap(_square, tasks(), "squares", total=11):
+            # the tasks built so far: this result's window and none beyond it
+            held.append(len(built) - len(out))
+            out.append(r)
+        assert out == [i * i for i in range(11)]
+        assert max(held) <= ctx.window and built == list(range(11))
+        assert list(ctx.imap(_square, [3])) == [9]
+    finally:
+        ctx.close()
+    assert "squares: 11/11" in capsys.readouterr().err
+
+
 def test_hook_names_are_declared_once():
     from mvframe.core import hookspecs
 

@@ -9,7 +9,7 @@ import sys
 import tempfile
 import time
 import uuid
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -210,6 +210,31 @@ class RunContext:
             out.append(r)
             tr.advance()
         return out
+
+    @property
+    def window(self) -> int:
+        """Items :meth:`imap` hands the executor at a time: two per worker, so that the
+        workers stay busy while only that many tasks and results are held."""
+        return 2 * self.workers
+
+    def imap(self, fn: Callable[[T], R], items: Iterable[T], label: str = "",
+             total: int | None = None) -> Iterator[R]:
+        """:meth:`map` a :attr:`window` at a time, the ordered results yielded as each
+        window finishes. For per-view work whose results are whole images (or whose tasks
+        carry them): the caller writes each result before the next window is computed, so
+        a run holds a window of them however many views the scene has. ``items`` may be a
+        generator, so that its tasks are built a window at a time too; ``total``: their
+        number, for the progress line, where ``items`` has no ``len``."""
+        n = total if total is not None else len(items)  # type: ignore[arg-type]
+        tr = self.progress.track(label or getattr(fn, "__name__", "work"), n)
+        batch: list[T] = []
+        for item in items:
+            batch.append(item)
+            if len(batch) >= self.window:
+                yield from self.map(fn, batch, tracker=tr)
+                batch = []
+        if batch:
+            yield from self.map(fn, batch, tracker=tr)
 
     def worker(self) -> RunContext:
         """The context that work run through :meth:`map` uses: the same cache folder, seed,

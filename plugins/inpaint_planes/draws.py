@@ -33,6 +33,7 @@ that score highest have the two best PSNRs.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,14 +162,17 @@ def _score(t: _Task) -> np.ndarray:
     return out
 
 
-def photo_consistency(scene: mvframe.Scene, masks: dict[str, np.ndarray],
+def photo_consistency(scene: mvframe.Scene, masks: Mapping[str, np.ndarray],
                       draws: list[Draw], alpha: float, ctx: mvframe.RunContext
                       ) -> np.ndarray:
     """Each draw's score (lower is more consistent; inf where no ring pixel was seen by
     another view), the mean colour difference of the module docstring."""
     with_targets = [vid for vid, m in masks.items() if m is not None and m.any()]
-    rings = ctx.map(_ring, [_Task(scene, vid, masks[vid], draws, alpha)
-                            for vid in with_targets], label="inpaint plane draws")
+    # tasks built a window at a time (each carries its view's full-size mask); the rings
+    # and scores they return are small
+    rings = list(ctx.imap(_ring, (_Task(scene, vid, masks[vid], draws, alpha)
+                                  for vid in with_targets), "inpaint plane draws",
+                          total=len(with_targets)))
     ids = [v.id for v in scene.views]
     centres = np.array([v.camera.center for v in scene.views])
     seen_in: dict[str, list[_Ring]] = {vid: [] for vid in ids}
@@ -177,8 +181,10 @@ def photo_consistency(scene: mvframe.Scene, masks: dict[str, np.ndarray],
         near = [j for j in np.argsort(gap, kind="stable") if ids[j] != ring.vid]
         for j in near[:NEIGHBOURS]:
             seen_in[ids[j]].append(ring)
-    parts = ctx.map(_score, [_Task(scene, vid, masks.get(vid), draws, alpha, seen_in[vid])
-                             for vid in ids if seen_in[vid]], label="inpaint plane draws, scored")
+    scored = [vid for vid in ids if seen_in[vid]]
+    parts = list(ctx.imap(_score, (_Task(scene, vid, masks.get(vid), draws, alpha, seen_in[vid])
+                                   for vid in scored), "inpaint plane draws, scored",
+                          total=len(scored)))
     total = np.sum(parts, axis=0) if parts else np.zeros((len(draws), 2))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(total[:, 1] > 0, total[:, 0] / total[:, 1], np.inf)

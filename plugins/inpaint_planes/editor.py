@@ -189,7 +189,7 @@ class Inpaint(mvframe.Editor):
                        for vid, vd in views.items()}
             todo = [vid for vid in vids if views[vid].target.any()]
             # a few views at a time, so that only their results are held before writing
-            step = _batch(ctx)
+            step = ctx.window
             tracker = ctx.progress.track("inpaint write-back", len(todo))
             for i in range(0, len(todo), step):
                 batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
@@ -261,20 +261,16 @@ class Inpaint(mvframe.Editor):
                                    reach=units(shading.AO_REACH_M), bounce=bounce, fill=fill)
         done = _Shaded(set(), k, fill)
         vids = [v.id for v in scene.views]
-        step = _batch(ctx)
-        tracker = ctx.progress.track("inpaint shadows", len(vids))
-        for i in range(0, len(vids), step):
-            batch = vids[i:i + step]
-            res = ctx.map(shading.shade_view, [
-                shading.ShadeTask(scene.view(v), masks.get(v), light, params.seed)
-                for v in batch], tracker=tracker)
-            for vid, r in zip(batch, res, strict=True):
-                if r is not None:
-                    out.set_image(vid, r[0])
-                    out.set_mask(vid, "shadow_removed", r[1])
-                    done.vids.add(vid)
-                    if r[2].any():
-                        done.fill[vid] = r[2]
+        res = ctx.imap(shading.shade_view, (
+            shading.ShadeTask(scene.view(v), masks.get(v), light, params.seed) for v in vids),
+            "inpaint shadows", total=len(vids))
+        for vid, r in zip(vids, res, strict=True):
+            if r is not None:
+                out.set_image(vid, r[0])
+                out.set_mask(vid, "shadow_removed", r[1])
+                done.vids.add(vid)
+                if r[2].any():
+                    done.fill[vid] = r[2]
         return done
 
     def _contact(self, scene, out, params: InpaintParams, masks, planes: list[Plane],
@@ -352,26 +348,16 @@ class Inpaint(mvframe.Editor):
 BLEND_AGREE: float | None = COLOUR_TOL
 
 
-def _batch(ctx: mvframe.RunContext) -> int:
-    """Views mapped at a time where each returns an image: two per executor worker, so
-    the workers stay busy and only that many results are held before they are written."""
-    return 2 * ctx.workers
-
-
 def _map_masks(ctx: mvframe.RunContext, fn, vids: list[str], task, label: str
                ) -> selection.ViewMasks:
-    """``fn(task(vid))`` for each view through the executor, a batch (:func:`_batch`) at a
-    time, the results that are not None kept as :class:`selection.ViewMasks`: only a
-    batch's tasks (each with its view's mask) and full-size results are held at once."""
+    """``fn(task(vid))`` for each view through the executor (:meth:`RunContext.imap`),
+    the results that are not None kept as :class:`selection.ViewMasks`: only a window's
+    tasks (each with its view's mask) and full-size results are held at once."""
     out = selection.ViewMasks()
-    tracker = ctx.progress.track(label, len(vids))
-    step = _batch(ctx)
-    for i in range(0, len(vids), step):
-        batch = vids[i:i + step]
-        res = ctx.map(fn, [task(v) for v in batch], tracker=tracker)
-        for vid, r in zip(batch, res, strict=True):
-            if r is not None:
-                out[vid] = r
+    res = ctx.imap(fn, (task(v) for v in vids), label, total=len(vids))
+    for vid, r in zip(vids, res, strict=True):
+        if r is not None:
+            out[vid] = r
     return out
 
 

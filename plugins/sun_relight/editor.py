@@ -239,10 +239,11 @@ class Relight(mvframe.Editor):
         out = ctx.derive(scene, self.name)
         views = [v for v in scene.views if params.view in (None, v.id)]
         worker = ctx.worker()
-        tasks = [_ViewTask(scene, v.id, tuple(source), tuple(target), params.cloudiness,
-                           wfile, worker) for v in views]
-        for vid, image in zip([v.id for v in views], ctx.map(_relight_task, tasks,
-                                                               label="relight"), strict=True):
+        tasks = (_ViewTask(scene, v.id, tuple(source), tuple(target), params.cloudiness,
+                           wfile, worker) for v in views)
+        # a window of views at a time: each relit image is written before the next window
+        for vid, image in zip([v.id for v in views], ctx.imap(
+                _relight_task, tasks, "relight", total=len(views)), strict=True):
             out.set_image(vid, image)
         out.lighting = mvframe.Lighting(sun=mvframe.Sun(direction=target),
                                         sky=scene.lighting.sky,
