@@ -59,6 +59,10 @@ no matching surface (sky, far haze) at the end of the search range, where neighb
 views agree with them and the consistency filter keeps them, as fragments floating in the
 sky."""
 MVS_FILE = "mvs"
+FUSION_SAMPLE = 4_000_000
+"""The fusion's scene extent and median depth come from at most this many of the filtered
+depth points (96 MB), spread evenly over the views: all of them in a scene of up to 52
+views at the ``medium`` preset (4:3), 11 at ``high``."""
 SFM_ATTEMPTS = 3
 """SfM runs (seeds ``seed``, ``seed + 1``, ...) tried when a scene's own poses are there to
 check against: pycolmap's multi-threaded mapping does not give the same answer every run,
@@ -399,25 +403,39 @@ class CpuReconstructor(Reconstructor):
 
         # -- fusion
         t0 = time.perf_counter()
-        pts = []
-        for cam, p in zip(mvs_cams, finals, strict=True):
-            _, d, _ = load_depth_map(p)
-            m = d > 0
-            m[1::3, :] = False
-            m[:, 1::3] = False
-            if m.any():
-                from .consistency import pixel_grid
 
-                pts.append(cam.unproject(pixel_grid(cam)[m], d[m].astype(np.float64)))
-        allpts = np.concatenate(pts) if pts else np.zeros((0, 3))
-        if len(allpts) < 100:
+        def filtered_points():
+            """Each view's filtered depth as world points (4 pixels of 9), read from disk."""
+            from .consistency import pixel_grid
+
+            for cam, p in zip(mvs_cams, finals, strict=True):
+                _, d, _ = load_depth_map(p)
+                m = d > 0
+                m[1::3, :] = False
+                m[:, 1::3] = False
+                if m.any():
+                    yield cam.unproject(pixel_grid(cam)[m], d[m].astype(np.float64))
+
+        # the extent and the median depth from at most FUSION_SAMPLE points (evenly strided
+        # in each view), the TSDF's block count from all of them, one view at a time
+        cap = max(1000, FUSION_SAMPLE // len(views))
+        sample, n_points = [], 0
+        for P in filtered_points():
+            n_points += len(P)
+            sample.append(P if len(P) <= cap else P[np.linspace(0, len(P) - 1, cap).astype(int)])
+        allpts = np.concatenate(sample) if sample else np.zeros((0, 3))
+        del sample
+        if n_points < 100:
             raise InputError(f"{path}: multi-view stereo found almost no consistent depth "
-                             f"({len(allpts)} points): the views may not overlap, the poses "
+                             f"({n_points} points): the views may not overlap, the poses "
                              "may be wrong, or the surfaces are textureless; try --poses sfm "
                              "or --quality high")
         extent = robust_extent(allpts)
         voxel = params.voxel_size or extent / preset.voxel_div
-        blocks = np.unique(np.floor(allpts / (voxel * 8)).astype(np.int64), axis=0)
+        blocks = np.zeros((0, 3), np.int64)
+        for P in filtered_points():
+            blocks = np.unique(np.concatenate(
+                [blocks, np.unique(np.floor(P / (voxel * 8)).astype(np.int64), axis=0)]), axis=0)
         block_count = int(len(blocks) * 8 + 2000)
 
         med_depth = float(np.median(np.linalg.norm(

@@ -177,15 +177,14 @@ class _ViewJob:
     full: Proxy
     static: Proxy
     face_instance: np.ndarray
-    removable_ids: np.ndarray
     suns: list[dict]
     skies: list[dict]
     sun_turbidity: float
     exposure: float
 
-    def render_view(self, vi: int, cam) -> tuple[Path, np.ndarray]:
+    def render_view(self, vi: int, cam) -> Path:
         """Render and write one view's layers and ground truth; return the path of its
-        composited image and its removable-objects mask."""
+        composited image."""
         r, p, gt, vid = self.r, self.p, self.gt, cam.id
         # a fixed sampler seed per view and layer; the object-free renders reuse it
         seed = (p.seed * 100003 + vi * 101) % (2**31)
@@ -227,7 +226,7 @@ class _ViewJob:
             write_layer(gt / "composite_noobj" / f"{vid}.exr", comp0)
         ip = self.staging / "images" / f"{vid}{imageio.extension_for(p.image_encoding)}"
         imageio.write_image(ip, comp, p.image_encoding)
-        return ip, np.isin(ids, self.removable_ids)
+        return ip
 
 
 def generate_outdoor(p: OutdoorParams, out: Path, ctx: RunContext) -> None:
@@ -271,7 +270,7 @@ def generate_outdoor(p: OutdoorParams, out: Path, ctx: RunContext) -> None:
         image_paths = []
         removable_ids = np.array([inst_id[n] for n in names if kinds[n][1]], dtype=np.int32)
         job = _ViewJob(r=r, p=p, gt=gt, staging=staging, full=full, static=static,
-                       face_instance=face_instance, removable_ids=removable_ids, suns=suns,
+                       face_instance=face_instance, suns=suns,
                        skies=skies, sun_turbidity=sun_turbidity, exposure=exposure)
         for vi, cam in enumerate(lay.cameras):
             image_paths.append(job.render_view(vi, cam))
@@ -293,20 +292,31 @@ def generate_outdoor(p: OutdoorParams, out: Path, ctx: RunContext) -> None:
         "layout": lay.info, "timings_s": timings,
         "instances": "gt/instances.json", "mask_layer": "removable",
     }}
-    scene = Scene.new(staging / "_", lay.cameras, [ip for ip, _ in image_paths],
+    scene = Scene.new(staging / "_", lay.cameras, image_paths,
                       [p.image_encoding] * len(image_paths),
                       name=f"synth-outdoor-{lay.variant}-{p.seed}", up=[0.0, 0.0, 1.0],
                       metric_scale=1.0,
                       lighting=Lighting(sun=Sun(direction=np.array(sun0["direction"])),
                                         sky={"layer": "sky_00", **skies[0]}),
                       metadata=metadata)
-    for cam, (_, mask) in zip(lay.cameras, image_paths, strict=True):
-        scene.set_mask(cam.id, "removable", mask)
+    for cam in lay.cameras:  # each view's mask from its instance map, one view at a time
+        scene.set_mask(cam.id, "removable",
+                       np.isin(_read_u16(gt / "instance" / f"{cam.id}.png"), removable_ids))
         scene.set_view_metadata(cam.id, layers="gt/layers", index=int(cam.id[1:]))
     scene.add_file("gt", gt)
     scene.write_into(out, move_from=staging)
     shutil.rmtree(staging, ignore_errors=True)
     log.info("synth outdoor: %d views in %.1f s", len(lay.cameras), time.monotonic() - t0)
+
+
+def _read_u16(path: Path) -> np.ndarray:
+    """An integer map written by :func:`_write_u16`."""
+    import cv2
+
+    a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if a is None:
+        raise OSError(f"{path}: could not read")
+    return a
 
 
 def _write_u16(path: Path, a: np.ndarray) -> None:
