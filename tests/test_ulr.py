@@ -54,3 +54,22 @@ def test_blend_weights_follow_ulr(room, tmp_path):
                             exclude=("v001",))
     assert np.isfinite(img).all() and (img >= 0).all()
     assert aux["depth"].shape == (120, 160)
+
+
+def test_images_are_decoded_a_few_ahead_not_all_at_once():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mvframe.core.ulr import _read_ahead
+
+    started = []
+
+    def load(i):
+        started.append(i)
+        return i * 10
+
+    with ThreadPoolExecutor(2) as pool:
+        got = []
+        for k, (i, img) in enumerate(_read_ahead(pool, load, range(9), ahead=2)):
+            assert len(started) <= k + 1 + 2  # this image and at most 2 beyond it
+            got.append((i, img))
+    assert got == [(i, i * 10) for i in range(9)]

@@ -18,6 +18,8 @@ Input images stream: each is decoded once, only if some pixel uses it.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 from pydantic import Field
 
@@ -124,9 +126,9 @@ class ULR(Renderer):
         from concurrent.futures import ThreadPoolExecutor
 
         su_k, sv_k = np.ascontiguousarray(su[:, :k]), np.ascontiguousarray(sv[:, :k])
-        with ThreadPoolExecutor(max(1, min(ctx.threads, 4))) as pool:
-            images = pool.map(lambda i: views[i].image(), used)  # decode ahead, in order
-            for vi, img in zip(used, images, strict=True):
+        ahead = max(1, min(ctx.threads, 4))
+        with ThreadPoolExecutor(ahead) as pool:
+            for vi, img in _read_ahead(pool, lambda i: views[i].image(), used, ahead):
                 _kernels().accumulate_view(img, int(vi), top, wts, su_k, sv_k, color)
         covered = total > 0
         color[covered] /= total[covered, None]
@@ -140,6 +142,20 @@ class ULR(Renderer):
         return image.reshape(h, w, 3), {"coverage": coverage.reshape(h, w),
                                         "depth": depth_n.reshape(h, w)}
 
+
+
+def _read_ahead(pool, load, items, ahead: int):
+    """``(item, load(item))`` in order, decoded in ``pool`` at most ``ahead`` items beyond
+    the one handed out: the images of a 300-view scene are never all in memory."""
+    pending: deque = deque()
+    for item in items:
+        pending.append((item, pool.submit(load, item)))
+        if len(pending) > ahead:
+            it, fut = pending.popleft()
+            yield it, fut.result()
+    while pending:
+        it, fut = pending.popleft()
+        yield it, fut.result()
 
 
 def _sees_any(cam: Camera, P: np.ndarray, stride: int = 64) -> bool:

@@ -27,9 +27,9 @@ This is the convention of the synthetic ground-truth masks (docs/synthetic.md).
 RGB shadow images (:class:`RGBShadowBuffer`, eq. 4.1), channels ``RGB_SHADOW_CHANNELS``:
 
 0-2. ``r g b``: for a pixel in cast shadow, the colour of its caster x_o (first proxy hit of
-     the shadow ray) averaged over the other views i that have x_o in their image (all of
-     them by default; ``max_views`` keeps the nearest cameras), streamed one image at a
-     time, with
+     the shadow ray) averaged over the other views i that have x_o in their image (the
+     buffer's ``max_views``, :data:`RGB_SHADOW_MAX_VIEWS` by default, keeps the nearest
+     cameras), streamed one image at a time, with
      weight ``1 / (||x_o - p_i(x_o)||^2 |1 + c_i . sun|^2 + eps)``, eps = 1e-5, where
      p_i(x_o) is the first proxy hit on camera i's ray towards x_o (so a view that sees
      x_o only through an occluder gets a tiny weight) and c_i the unit direction from
@@ -430,10 +430,18 @@ def _reproject(proxy: Proxy, job: dict, c: Camera, off: float, unit: float, eps:
     return ok, np.stack([u[ok], vv[ok]], axis=1), wts.astype(np.float32)
 
 
+#: the other views an RGB shadow image reads by default: the nearest cameras. The thesis
+#: reads all. The bench and training scenes have at most 16 views and lund 29, so their
+#: figures are the same either way; a 300-view capture would otherwise decode 299 images
+#: for each view it relights
+RGB_SHADOW_MAX_VIEWS = 32
+
+
 class RGBShadowParams(SunParams):
     include_self: bool = Field(False, description="also reproject into the view itself")
-    max_views: int | None = Field(None, ge=1, description="reproject into only the this many "
-                                  "other views nearest to the view (default: all)")
+    max_views: int | None = Field(RGB_SHADOW_MAX_VIEWS, ge=1, description="reproject into "
+                                  "only the this many other views nearest to the view "
+                                  "(None: all)")
 
 
 class RGBShadowBuffer(BufferGenerator):
