@@ -481,3 +481,23 @@ def test_view_masks_keep_each_mask_as_the_bits_of_its_box(box_room, tmp_path):
     assert isinstance(layer, selection.ViewMasks) and len(layer) == len(scene)
     for vid, m in drawn.items():
         assert np.array_equal(layer[vid], selection.dilate(m, 3))
+
+
+def test_camera_clusters_never_exceed_the_cluster_size():
+    from mvframe import Camera
+    from mvframe_inpaint_planes.clusters import camera_clusters
+
+    rng = np.random.default_rng(0)
+    # a walk of 12 cameras, a clump of 22 where the capture lingered and 8 at one spot
+    eyes = [(x, 0.0, 1.5) for x in np.linspace(0, 22, 12)]
+    eyes += [(30 + rng.normal(0, 0.05), rng.normal(0, 0.05), 1.5) for _ in range(22)]
+    eyes += [(40.0, 0.0, 1.5)] * 8
+    cams = [Camera.look_at(f"c{i}", e, (e[0], 10.0, 1.0), (0, 0, 1), 64, 48, 50.0)
+            for i, e in enumerate(eyes)]
+    for size in (5, 10, 20):
+        groups = camera_clusters(cams, size, seed=1)
+        assert max(len(g) for g in groups) <= size
+        assert sorted(i for g in groups for i in g) == list(range(len(cams)))
+    # the coinciding cameras cannot be told apart: cut in their order
+    same = camera_clusters(cams[-8:], 3)
+    assert sorted(len(g) for g in same) == [2, 3, 3]

@@ -41,11 +41,23 @@ def kmeans(x: np.ndarray, k: int, seed: int = 0, iterations: int = 50) -> np.nda
 
 def camera_clusters(cameras: list[mvframe.Camera], cluster_size: int,
                     seed: int = 0) -> list[list[int]]:
-    """Indices of the cameras of each cluster, about ``cluster_size`` each (N_C of 3.5),
-    ordered by decreasing size; one cluster when the scene is small enough."""
-    n = len(cameras)
-    if n <= cluster_size:
-        return [list(range(n))]
-    labels = kmeans(camera_features(cameras), int(np.ceil(n / cluster_size)), seed)
-    groups = [list(np.flatnonzero(labels == j)) for j in np.unique(labels)]
-    return sorted(groups, key=len, reverse=True)
+    """Indices of the cameras of each cluster, at most ``cluster_size`` each (N_C of 3.5),
+    ordered by decreasing size; one cluster when the scene is small enough.
+
+    k-means with ceil(N / N_C) clusters, as the thesis; a cluster it leaves larger than
+    N_C (a clump of cameras: a capture that lingers) is split again the same way, since a
+    cluster's views are what the editor holds at once; cameras k-means cannot split (they
+    coincide) are cut in their order."""
+    feats = camera_features(cameras)
+
+    def split(idx: np.ndarray) -> list[list[int]]:
+        if len(idx) <= cluster_size:
+            return [[int(i) for i in idx]]
+        labels = kmeans(feats[idx], int(np.ceil(len(idx) / cluster_size)), seed)
+        parts = [idx[labels == j] for j in np.unique(labels)]
+        if len(parts) == 1:
+            return [[int(i) for i in idx[a:a + cluster_size]]
+                    for a in range(0, len(idx), cluster_size)]
+        return [g for p in parts for g in split(p)]
+
+    return sorted(split(np.arange(len(cameras))), key=len, reverse=True)
