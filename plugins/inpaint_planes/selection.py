@@ -61,7 +61,7 @@ class ViewMasks(MutableMapping[str, np.ndarray]):
         return len(self._store)
 
     def count(self, key: str) -> int:
-        """The selected pixels of a view, without unpacking it."""
+        """The selected pixels of a view, counted in its stored bits."""
         return int(np.unpackbits(self._store[key][2]).sum())
 
     @property

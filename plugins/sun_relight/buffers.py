@@ -440,7 +440,7 @@ RGB_SHADOW_MAX_VIEWS = 32
 class RGBShadowParams(SunParams):
     include_self: bool = Field(False, description="also reproject into the view itself")
     max_views: int | None = Field(RGB_SHADOW_MAX_VIEWS, ge=1, description="reproject into "
-                                  "only the this many other views nearest to the view "
+                                  "only this many other views nearest to the view "
                                   "(None: all)")
 
 
