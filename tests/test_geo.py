@@ -252,6 +252,14 @@ def test_relight_with_the_capture_sun_to_a_time(geo_room, tmp_path):
     lapse = s.files["timelapse"]
     frames = [np.asarray(Image.open(lapse / f"frame_{i:04d}.png"), float) for i in range(3)]
     assert (lapse / "timelapse.mp4").stat().st_size > 0
+    import cv2
+
+    video = cv2.VideoCapture(str(lapse / "timelapse.mp4"))
+    shown = []
+    while (got := video.read())[0]:
+        shown.append(got[1])
+    video.release()
+    assert len(shown) == 3 and shown[0].shape == (120, 160, 3)  # every frame, in the video
     assert all(f.shape == (120, 160, 3) for f in frames)
     assert np.abs(frames[0] - frames[2]).mean() > 1.0  # 14:00 and 20:00 differ
     rec = s.metadata["relight"]

@@ -273,18 +273,16 @@ class Relight(mvframe.Editor):
         suns = _read_path(params.sun_path, scene)
         view = scene.view(params.view) if params.view else scene.views[0]
         folder = ctx.scratch("timelapse")
-        frames = []
-        for i, s in enumerate(suns):
-            img = relight_view(scene, view, source, s, params.cloudiness, model, ctx)
-            p = folder / f"frame_{i:04d}.png"
-            mvframe.imageio.write_image(p, img, "srgb8")
-            frames.append(mvframe.imageio.to_uint8(img))
-        h, w = frames[0].shape[:2]
+        h, w = view.camera.height, view.camera.width
         vw = cv2.VideoWriter(str(folder / "timelapse.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
                              12.0, (w, h))
-        for f in frames:
-            vw.write(np.ascontiguousarray(f[..., ::-1]))
-        vw.release()
+        try:  # each frame written as it is made: a long path holds one frame, not all
+            for i, s in enumerate(suns):
+                img = relight_view(scene, view, source, s, params.cloudiness, model, ctx)
+                mvframe.imageio.write_image(folder / f"frame_{i:04d}.png", img, "srgb8")
+                vw.write(np.ascontiguousarray(mvframe.imageio.to_uint8(img)[..., ::-1]))
+        finally:
+            vw.release()
         out.add_file("timelapse", folder)
 
 
