@@ -466,7 +466,7 @@ def test_view_masks_keep_each_mask_as_the_bits_of_its_box(box_room, tmp_path):
     for k, m in masks.items():
         got = vm[k]
         assert got.dtype == bool and got.shape == m.shape and np.array_equal(got, m)
-        assert vm.count(k) == int(m.sum())
+        assert vm.count(k) == int(m.sum()) and vm.shape(k) == m.shape
     # the 120 x 200 box's bits, a byte for the corner, nothing for the empty mask
     assert vm.nbytes == 120 * 200 // 8 + 1
     got = vm["a"]

@@ -467,10 +467,12 @@ def register_scene(scene, what: str) -> tuple[GeoRegistration, float, float]:
     return reg, float(np.mean(lat)), float(np.mean(lon))
 
 
-def sun_at(scene, when: datetime, what: str) -> CaptureSun:
-    """The sun over ``scene``'s place at ``when`` (aware), in the scene's frame
-    (:func:`register_scene`); InputError when it is below the horizon then."""
-    reg, la, lo = register_scene(scene, what)
+def sun_at(scene, when: datetime, what: str,
+           placed: tuple[GeoRegistration, float, float] | None = None) -> CaptureSun:
+    """The sun over ``scene``'s place at ``when`` (aware), in the scene's frame;
+    InputError when it is below the horizon then. ``placed``: :func:`register_scene`'s
+    result, made here when not given (a caller asking for many times fits north once)."""
+    reg, la, lo = placed or register_scene(scene, what)
     az, el = solar_position(when, la, lo)
     if el <= 0.0:
         raise InputError(f"{what}: at {iso_utc(when)} the sun was below the horizon of "
@@ -552,9 +554,10 @@ def nearest_on_day(scene, direction: np.ndarray, what: str,
     the date is right but perhaps not the hour. RequirementError as :func:`register_scene`
     or when no view records its time."""
     midnight, _ = capture_day(scene, what)
-    reg, la, lo = register_scene(scene, what)
+    placed = register_scene(scene, what)
+    reg, la, lo = placed
     d = np.asarray(direction, float) / np.linalg.norm(direction)
-    best: tuple[float, datetime, float, float] | None = None
+    best: tuple[float, datetime] | None = None
     for k in range(int(round(24 * 60 / step_minutes)) + 1):
         t = midnight + timedelta(minutes=k * step_minutes)
         az, el = solar_position(t, la, lo)
@@ -562,10 +565,8 @@ def nearest_on_day(scene, direction: np.ndarray, what: str,
             continue
         ang = math.degrees(math.acos(max(-1.0, min(1.0, float(reg.direction(az, el) @ d)))))
         if best is None or ang < best[0]:
-            best = (ang, t, az, el)
+            best = (ang, t)
     if best is None:
         raise InputError(f"{what}: the sun did not rise on the capture's day over scene "
                          f"{scene.name!r}")
-    ang, t, az, el = best
-    return ang, CaptureSun(direction=reg.direction(az, el), azimuth_deg=az, elevation_deg=el,
-                           time_utc=iso_utc(t), latitude=la, longitude=lo, registration=reg)
+    return best[0], sun_at(scene, best[1], what, placed)

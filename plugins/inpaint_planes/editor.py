@@ -126,9 +126,9 @@ class Inpaint(mvframe.Editor):
             params = params.model_copy(update={
                 "shadows": "remove" if scene.lighting.sun is not None else "contact"})
         masks = self._masks(scene, params, ctx)
-        if not any(m.any() for m in masks.values()):
+        if not any(masks.count(vid) for vid in masks):
             raise mvframe.InputError("inpaint: the selection covers no pixel in any view")
-        full = [vid for vid, m in masks.items() if m.all()]
+        full = [vid for vid in masks if masks.count(vid) == np.prod(masks.shape(vid))]
         if full and len(full) == len(scene):
             raise mvframe.InputError("inpaint: the selection covers every pixel of every "
                                      "view: nothing is left to fill it from")

@@ -27,7 +27,9 @@ class ViewMasks(MutableMapping[str, np.ndarray]):
     Reading a view gives a new full-size (H, W) bool array; writing one stores a copy."""
 
     def __init__(self, items: Mapping[str, np.ndarray] | None = None):
-        self._store: dict[str, tuple[tuple[int, int], tuple[int, int, int, int], np.ndarray]] = {}
+        # view: (shape, bounding box r0 r1 c0 c1, the box's bits, selected pixels)
+        self._store: dict[str, tuple[tuple[int, int], tuple[int, int, int, int], np.ndarray,
+                                     int]] = {}
         for key, mask in (items or {}).items():
             self[key] = mask
 
@@ -37,14 +39,16 @@ class ViewMasks(MutableMapping[str, np.ndarray]):
             raise ValueError(f"mask of view {key!r}: shape {m.shape}, not (H, W)")
         rows = np.flatnonzero(m.any(axis=1))
         if not len(rows):
-            self._store[key] = (m.shape, (0, 0, 0, 0), np.zeros(0, np.uint8))
+            self._store[key] = (m.shape, (0, 0, 0, 0), np.zeros(0, np.uint8), 0)
             return
         cols = np.flatnonzero(m.any(axis=0))
         r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-        self._store[key] = (m.shape, (r0, r1, c0, c1), np.packbits(m[r0:r1, c0:c1]))
+        box = m[r0:r1, c0:c1]
+        self._store[key] = (m.shape, (r0, r1, c0, c1), np.packbits(box),
+                            int(np.count_nonzero(box)))
 
     def __getitem__(self, key: str) -> np.ndarray:
-        shape, (r0, r1, c0, c1), bits = self._store[key]
+        shape, (r0, r1, c0, c1), bits, _ = self._store[key]
         out = np.zeros(shape, bool)
         if r1 > r0:
             n = (r1 - r0) * (c1 - c0)
@@ -61,13 +65,17 @@ class ViewMasks(MutableMapping[str, np.ndarray]):
         return len(self._store)
 
     def count(self, key: str) -> int:
-        """The selected pixels of a view, counted in its stored bits."""
-        return int(np.unpackbits(self._store[key][2]).sum())
+        """The selected pixels of a view, without unpacking it."""
+        return self._store[key][3]
+
+    def shape(self, key: str) -> tuple[int, int]:
+        """The (H, W) of a view's mask, without unpacking it."""
+        return self._store[key][0]
 
     @property
     def nbytes(self) -> int:
         """The bytes the masks take here."""
-        return sum(bits.nbytes for _, _, bits in self._store.values())
+        return sum(entry[2].nbytes for entry in self._store.values())
 
 
 def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:

@@ -48,14 +48,15 @@ def check_sun_text(text: str) -> str:
     return text
 
 
-def timed_sun(scene, text: str | None, option: str):
+def timed_sun(scene, text: str | None, option: str, placed=None):
     """The sun (:class:`mvframe.geo.CaptureSun`) at ``text`` when it is a time (HH:MM on
-    the capture's day, or an ISO time), placed through the views' GPS positions; None when
-    ``text`` is not a time."""
+    the capture's day, or an ISO time), placed through the views' GPS positions
+    (``placed``: :func:`mvframe.geo.register_scene`'s result, fitted here when None); None
+    when ``text`` is not a time."""
     if text is None or not mvframe.geo.is_time_text(text):
         return None
     return mvframe.geo.sun_at(scene, mvframe.geo.parse_scene_time(scene, text, option),
-                              option)
+                              option, placed)
 
 
 def resolve_target(scene, text: str) -> tuple[np.ndarray, dict[str, Any]]:
@@ -100,7 +101,11 @@ class RelightParams(mvframe.Params):
 def resolve_source(scene, params, ctx) -> tuple[np.ndarray, dict[str, Any]]:
     """The captured sun (unit world vector) from ``params``' source options (editor or
     renderer params), in the order of docs/relight.md; and what the relit scene records
-    of where it came from (``source_sun_capture`` or ``source_sun_time``)."""
+    of where it came from (``source_sun_capture`` or ``source_sun_time``). InputError for
+    two options at once, a malformed AZ,EL, time or shadow pair, or a missing detector
+    file (:func:`check_auto_cue`); RequirementError when ``capture`` or a time lacks the
+    capture metadata, or the scene records no sun and no option gives one."""
+    _check_source_options(params)
     frame = sun_frame(scene)
     if params.source_from_shadow is not None:
         caster, shadow = parse_shadow_pair(params.source_from_shadow)
@@ -129,25 +134,19 @@ def source_sun_of(scene, params, ctx) -> np.ndarray:
 
 def check_source(scene, params) -> None:
     """The source-sun options of ``params`` (editor or renderer) before any work:
-    InputError for two at once, a malformed AZ,EL or shadow pair, a missing detector
-    file (:func:`check_auto_cue`); RequirementError when ``capture`` lacks the capture
-    metadata or the scene records no sun and no option gives one."""
+    :func:`resolve_source` for every option but ``auto``, whose estimate is the work
+    itself (its options alone are checked)."""
+    if params.source_sun == "auto":
+        _check_source_options(params)
+    else:
+        resolve_source(scene, params, None)
+
+
+def _check_source_options(params) -> None:
+    """What needs no scene: one source option at most, the detector's weights for auto."""
     if params.source_sun is not None and params.source_from_shadow is not None:
         raise mvframe.InputError("give --source-sun or --source-from-shadow, not both")
-    if params.source_sun == "capture":
-        mvframe.geo.capture_sun(scene)
-    elif params.source_sun is not None and mvframe.geo.is_time_text(params.source_sun):
-        timed_sun(scene, params.source_sun, "--source-sun")
-    elif params.source_sun not in (None, "auto"):
-        sun_from_text(sun_frame(scene), params.source_sun, "--source-sun")
     check_auto_cue(params)
-    if params.source_from_shadow is not None:
-        parse_shadow_pair(params.source_from_shadow)
-    if params.source_sun is None and params.source_from_shadow is None and \
-            scene.lighting.sun is None:
-        raise mvframe.RequirementError(
-            "relight: the scene records no sun direction: give --source-sun AZ,EL, "
-            "--source-sun auto, --source-sun capture or --source-from-shadow X,Y,Z:X,Y,Z")
 
 
 def check_auto_cue(params) -> None:
@@ -299,10 +298,12 @@ def _read_path(path: str, scene) -> list[np.ndarray]:
     if not isinstance(data, list) or not data:
         raise mvframe.InputError(f"--sun-path {path}: expected a list of [azimuth, elevation] "
                                  "or of times")
-    out = []
+    out, placed = [], None
     for i, item in enumerate(data):
         if isinstance(item, str) and mvframe.geo.is_time_text(item):
-            out.append(timed_sun(scene, item, f"--sun-path {path} entry {i}").direction)
+            what = f"--sun-path {path} entry {i}"
+            placed = placed or mvframe.geo.register_scene(scene, what)  # north fitted once
+            out.append(timed_sun(scene, item, what, placed).direction)
             continue
         try:
             az, el = (float(x) for x in item)

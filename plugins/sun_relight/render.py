@@ -25,7 +25,6 @@ from .editor import (
     AUTO_CUE_HELP,
     SUN_HELP,
     AutoCue,
-    check_source,
     check_sun_text,
     relight_view,
     source_sun_of,
@@ -71,8 +70,7 @@ class RelightRenderer(mvframe.Renderer):
             from .network import load_weights  # torch: on use
 
             target = target_sun_of(scene, params.sun)
-            check_source(scene, params)
-            source = source_sun_of(scene, params, ctx)
+            source = source_sun_of(scene, params, ctx)  # its option checks included
             model, _ = load_weights(weights_file(params))
             if ctx.plugins is None:
                 raise mvframe.RequirementError("render relight: needs the plugin manager to "
