@@ -322,6 +322,48 @@ def test_inpaint_in_camera_clusters(box_room, tmp_path):
     assert len(gains) >= 4 and min(gains) > 2.0, gains
 
 
+def test_write_back_tasks_carry_only_what_lends_pixels(box_room, tmp_path, monkeypatch):
+    """In two camera clusters the write-back's tasks carry the rectified results and the
+    source views that can lend the view a pixel, not every finished group and every view
+    of the cluster; its output is the same as from the whole lists, bit for bit, and a
+    task pickles (for a process or a Ray worker) without the images decoded here."""
+    import pickle
+
+    from mvframe_inpaint_planes import editor as ed
+
+    tasks = []
+    real = ed._write_back_task
+
+    def spy(vid, vd, planes, results, sources):
+        t = real(vid, vd, planes, results, sources)
+        tasks.append((t, ed._WriteBack(vid, vd, planes, list(results), dict(sources))))
+        return t
+
+    monkeypatch.setattr(ed, "_write_back_task", spy)
+    path, _, _ = box_room
+    src = Scene.load(path)
+    ctx = RunContext(cache_dir=tmp_path / "c", workdir=tmp_path / "w")
+    lo, hi = np.array(BOX[0]) - 0.05, np.array(BOX[1]) + 0.05
+    res = ed.Inpaint().apply(src, ed.InpaintParams(select_box=(*lo, *hi), dilate=2,
+                                                   cluster_size=3), ctx)
+    assert res.metadata["inpaint"]["clusters"] == 2 and len(tasks) >= 4
+    assert sum(len(t.results) for t, _ in tasks) < sum(len(f.results) for _, f in tasks)
+    for t, whole in tasks:
+        assert set(t.sources) <= set(whole.sources) and t.vid in t.sources
+        a, b = ed._write_back(t), ed._write_back(whole)
+        assert np.array_equal(a.image, b.image) and np.array_equal(a.filled, b.filled)
+        assert np.array_equal(a.synthesised, b.synthesised) and a.counts == b.counts
+        assert len(pickle.dumps(t)) <= len(pickle.dumps(whole))
+        # the images decoded here stay here: the worker decodes its own from the files
+        t.view.srgb()
+        back = pickle.loads(pickle.dumps(t))
+        assert back.view._srgb is None and all(s.image._vd is None
+                                               for s in back.sources.values())
+        assert np.array_equal(back.view.srgb(), t.view.srgb())
+        for k, s in back.sources.items():
+            assert np.array_equal(s.image(), t.sources[k].image())
+
+
 def test_texture_runs_each_level_from_its_own_pyramid(box_room, tmp_path, monkeypatch):
     """--texture: no cascade level starts from the coarser level's fill (each runs its own
     PatchMatch pyramid); the box is still removed and the error still drops."""

@@ -18,8 +18,8 @@ from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import MAX_SIZE, GroupResult, Settings, inpaint_group
-from .rectify import footprint
-from .reproject import COLOUR_TOL, Source, cleaned_depth, reproject_fill
+from .rectify import RectifiedGrid, footprint
+from .reproject import COLOUR_TOL, Source, cleaned_depth, reproject_fill, visible
 
 
 class InpaintParams(mvframe.Params):
@@ -185,14 +185,15 @@ class Inpaint(mvframe.Editor):
             results = [inpaint_group(g, planes, views, settings) for g in groups]
             stats["groups"] += len(groups)
             sources = {vid: Source(vid, vd.camera, cleaned_depths[vid],
-                                   vd.target if vd.target.any() else None, vd.srgb)
+                                   vd.target if vd.target.any() else None,
+                                   vd.image_reader())
                        for vid, vd in views.items()}
             todo = [vid for vid in vids if views[vid].target.any()]
             # a few views at a time, so that only their results are held before writing
             step = ctx.window
             tracker = ctx.progress.track("inpaint write-back", len(todo))
             for i in range(0, len(todo), step):
-                batch = [_WriteBack(vid, views[vid], planes, results + done, sources)
+                batch = [_write_back_task(vid, views[vid], planes, results + done, sources)
                          for vid in todo[i:i + step]]
                 if _parallel_numba_ok(ctx):
                     written = ctx.map(_write_back, batch, tracker=tracker)
@@ -437,6 +438,44 @@ class _Written:
     counts: dict[str, int]
 
 
+def _on_grid(grid: RectifiedGrid, cam: mvframe.Camera, uv: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image points uv (N, 2) of ``cam`` on a rectified grid: their grid coordinates
+    (N, 2), the Jacobians (N, 2, 2) and whether they fall inside it (N,)."""
+    coords, jac = resampling.homography_points(grid.homography_from(cam), uv, front=False)
+    inside = ((coords[:, 0] >= 0) & (coords[:, 0] < grid.width) & (coords[:, 1] >= 0)
+              & (coords[:, 1] < grid.height))
+    return coords, jac, inside
+
+
+def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[GroupResult],
+                     sources: dict[str, Source]) -> _WriteBack:
+    """The view's write-back task with only what :func:`_write_back` can use of
+    ``results`` and ``sources``, so that what a task carries to a process or a Ray worker
+    does not grow with the clusters done: the results some level of which a target pixel
+    of the view on its plane falls in, and the other views that see some target pixel's
+    cleaned-proxy point. Whatever is left out would have lent no pixel (the same output)."""
+    cam = vd.camera
+    rows, cols = np.nonzero(vd.target)
+    uv = np.stack([cols + 0.5, rows + 0.5], -1)
+    kept = []
+    for res in results:
+        if not res.levels[0].sampled.any():
+            continue
+        on = vd.plane[rows, cols] == res.plane
+        if not on.any():
+            continue
+        if any(_on_grid(level.grid, cam, uv[on])[2].any() for level in res.levels):
+            kept.append(res)
+    own = sources[vid]
+    d = own.depth[rows, cols]
+    has = np.isfinite(d) & (d > 0)
+    X = cam.unproject(uv[has], d[has])
+    lenders = {k: src for k, src in sources.items()
+               if k == vid or (len(X) and len(visible(src, X)[0]))}
+    return _WriteBack(vid, vd, planes, kept, lenders)
+
+
 def _write_back(t: _WriteBack) -> _Written:
     """Fill the view's target pixels (3.4.4): first from the other views that see their
     cleaned-proxy point (reproject.py), then the rest from the rectified results;
@@ -484,11 +523,8 @@ def _write_back(t: _WriteBack) -> _Written:
             sel = idx_on[pos]
             if not len(sel):
                 continue
-            H = level.grid.homography_from(cam)
-            coords, jac = resampling.homography_points(H, uv[sel], front=False)
             g = level.grid
-            inside = ((coords[:, 0] >= 0) & (coords[:, 0] < g.width) & (coords[:, 1] >= 0)
-                      & (coords[:, 1] < g.height))
+            coords, jac, inside = _on_grid(g, cam, uv[sel])
             ci = np.clip(coords[:, 0].astype(int), 0, g.width - 1)
             cr = np.clip(coords[:, 1].astype(int), 0, g.height - 1)
             known = inside & (level.sampled[cr, ci] | level.synthesised[cr, ci])

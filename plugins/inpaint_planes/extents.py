@@ -73,8 +73,48 @@ class ViewData:
         """The view's image, sRGB-encoded (H, W, 3) float32."""
         if self._srgb is None:
             assert self.view is not None
-            self._srgb = mvframe.imageio.linear_to_srgb(self.view.image())
+            self._srgb = _srgb_of(self.view)
         return self._srgb
+
+    def __getstate__(self) -> dict:
+        # a task sent to a process or a Ray worker carries the view (its file), not the
+        # image decoded here: the worker decodes it where it is used
+        state = self.__dict__.copy()
+        if self.view is not None:
+            state["_srgb"] = None
+        return state
+
+    def image_reader(self) -> SrgbReader:
+        """:meth:`srgb` as a callable that is light to pickle (:class:`SrgbReader`)."""
+        return SrgbReader(self)
+
+
+class SrgbReader:
+    """A view's sRGB image, fetched when called: the :class:`ViewData`'s decoded copy in
+    this process; pickled (a task for a process or a Ray worker), only the view, without
+    the ViewData's depth, target and plane arrays, decoded by the worker when used."""
+
+    def __init__(self, vd: ViewData):
+        self._vd: ViewData | None = vd
+        self._view = vd.view
+        self._srgb: np.ndarray | None = None
+
+    def __call__(self) -> np.ndarray:
+        if self._vd is not None:
+            return self._vd.srgb()
+        if self._srgb is None:
+            assert self._view is not None
+            self._srgb = _srgb_of(self._view)
+        return self._srgb
+
+    def __getstate__(self) -> dict:
+        if self._view is None:  # nothing on disk to read it from: the pixels travel
+            return self.__dict__.copy()
+        return {"_vd": None, "_view": self._view, "_srgb": None}
+
+
+def _srgb_of(view: mvframe.View) -> np.ndarray:
+    return mvframe.imageio.linear_to_srgb(view.image())
 
 
 def reprojectable(X: np.ndarray, here: str, views: dict[str, ViewData],

@@ -73,25 +73,14 @@ def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
         pend = np.flatnonzero(count < k)
         if not len(pend):
             break
-        cam = src.camera
-        uv, z = cam.project(X[pend])
-        inside = (z > 0) & cam.in_image(uv)
-        if not inside.any():
-            continue
-        pend, uv, z = pend[inside], uv[inside], z[inside]
-        c = np.clip(uv[:, 0].astype(int), 0, cam.width - 1)
-        r = np.clip(uv[:, 1].astype(int), 0, cam.height - 1)
-        dk = src.depth[r, c]
-        seen = np.isfinite(dk) & (np.abs(dk - z) < rel_tol * z)
-        if src.target is not None:
-            seen &= ~src.target[r, c]
-        if not seen.any():
+        seen, uv = visible(src, X[pend], rel_tol)
+        if not len(seen):
             continue
         img = src.image()
         if cand is None:
             cand = np.full((k, len(idx), img.shape[-1]), np.nan, np.float32)
         p = pend[seen]
-        cand[count[p], p] = mvframe.geometry.bilinear_sample(img, uv[seen])
+        cand[count[p], p] = mvframe.geometry.bilinear_sample(img, uv)
         count[p] += 1
     values = np.full((len(rows), 3 if cand is None else cand.shape[-1]), np.nan, np.float32)
     ok = np.zeros(len(rows), bool)
@@ -103,6 +92,24 @@ def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
     values[idx[lent]] = chosen[lent]
     ok[idx[lent]] = True
     return values, ok
+
+
+def visible(src: Source, X: np.ndarray, rel_tol: float = REL_TOL
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Which points X (N, 3) the source sees: in its image, outside its target, its
+    cleaned proxy at the point's depth within ``rel_tol``. Returns their indices (M,) and
+    their image coordinates there (M, 2)."""
+    cam = src.camera
+    uv, z = cam.project(X)
+    inside = np.flatnonzero((z > 0) & cam.in_image(uv))
+    uv, z = uv[inside], z[inside]
+    c = np.clip(uv[:, 0].astype(int), 0, cam.width - 1)
+    r = np.clip(uv[:, 1].astype(int), 0, cam.height - 1)
+    dk = src.depth[r, c]
+    seen = np.isfinite(dk) & (np.abs(dk - z) < rel_tol * z)
+    if src.target is not None:
+        seen &= ~src.target[r, c]
+    return inside[seen], uv[seen]
 
 
 def agreeing(colours: np.ndarray, valid: np.ndarray, tol: float = COLOUR_TOL,
