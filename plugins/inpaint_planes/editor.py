@@ -18,7 +18,7 @@ from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import MAX_SIZE, GroupResult, Settings, inpaint_group
-from .rectify import RectifiedGrid, footprint
+from .rectify import RectifiedGrid, apply_homography, footprint
 from .reproject import COLOUR_TOL, Source, cleaned_depth, reproject_fill, visible
 
 
@@ -438,14 +438,11 @@ class _Written:
     counts: dict[str, int]
 
 
-def _on_grid(grid: RectifiedGrid, cam: mvframe.Camera, uv: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Image points uv (N, 2) of ``cam`` on a rectified grid: their grid coordinates
-    (N, 2), the Jacobians (N, 2, 2) and whether they fall inside it (N,)."""
-    coords, jac = resampling.homography_points(grid.homography_from(cam), uv, front=False)
-    inside = ((coords[:, 0] >= 0) & (coords[:, 0] < grid.width) & (coords[:, 1] >= 0)
-              & (coords[:, 1] < grid.height))
-    return coords, jac, inside
+def _inside(grid: RectifiedGrid, coords: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Whether grid coordinates (N, 2) fall inside the grid (N,), grown by ``margin``
+    pixels on every side; NaN does not."""
+    return ((coords[:, 0] >= -margin) & (coords[:, 0] < grid.width + margin)
+            & (coords[:, 1] >= -margin) & (coords[:, 1] < grid.height + margin))
 
 
 def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[GroupResult],
@@ -458,14 +455,18 @@ def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[
     cam = vd.camera
     rows, cols = np.nonzero(vd.target)
     uv = np.stack([cols + 0.5, rows + 0.5], -1)
+    label = vd.plane[rows, cols]
     kept = []
     for res in results:
         if not res.levels[0].sampled.any():
             continue
-        on = vd.plane[rows, cols] == res.plane
+        on = label == res.plane
         if not on.any():
             continue
-        if any(_on_grid(level.grid, cam, uv[on])[2].any() for level in res.levels):
+        # a pixel's margin, so that rounding (another order of the same products than
+        # the write-back's) cannot leave out a group the write-back would read
+        if any(_inside(lv.grid, apply_homography(lv.grid.homography_from(cam), uv[on]),
+                       1.0).any() for lv in res.levels):
             kept.append(res)
     own = sources[vid]
     d = own.depth[rows, cols]
@@ -524,7 +525,9 @@ def _write_back(t: _WriteBack) -> _Written:
             if not len(sel):
                 continue
             g = level.grid
-            coords, jac, inside = _on_grid(g, cam, uv[sel])
+            coords, jac = resampling.homography_points(g.homography_from(cam), uv[sel],
+                                                       front=False)
+            inside = _inside(g, coords)
             ci = np.clip(coords[:, 0].astype(int), 0, g.width - 1)
             cr = np.clip(coords[:, 1].astype(int), 0, g.height - 1)
             known = inside & (level.sampled[cr, ci] | level.synthesised[cr, ci])
