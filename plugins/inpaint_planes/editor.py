@@ -449,9 +449,10 @@ def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[
                      sources: dict[str, Source]) -> _WriteBack:
     """The view's write-back task with only what :func:`_write_back` can use of
     ``results`` and ``sources``, so that what a task carries to a process or a Ray worker
-    does not grow with the clusters done: the results some level of which a target pixel
-    of the view on its plane falls in, and the other views that see some target pixel's
-    cleaned-proxy point. Whatever is left out would have lent no pixel (the same output)."""
+    grows with the groups the view sees, not with every cluster done: the results some
+    level of which a target pixel of the view on its plane falls in, and the other views
+    that see some target pixel's cleaned-proxy point. Whatever is left out would have lent
+    no pixel (the same output)."""
     cam = vd.camera
     rows, cols = np.nonzero(vd.target)
     uv = np.stack([cols + 0.5, rows + 0.5], -1)
