@@ -87,6 +87,9 @@ def test_ours_is_split_by_its_layers(bench):
     assert r["synthesised_bias"] == pytest.approx(
         sum(w * r[k] for w, k in parts if w > 0), abs=1e-9)
     assert "synthesised_bias" not in bench["results"]["telea"]
+    # and by the object-free truth's surfaces: walls and ground
+    assert 0 <= r["synthesised_vertical_share"] <= 1
+    assert any(np.isfinite(r[f"psnr_synthesised_{k}"]) for k in ("vertical", "horizontal"))
 
 
 def test_synthesised_bias_by_the_truths_sunlight(tmp_path):
@@ -125,6 +128,16 @@ def test_synthesised_bias_by_the_truths_sunlight(tmp_path):
     without = _by_layer(Out(), ["v"], {"v": removed}, {"v": image}, {"v": truth})
     assert without["synthesised_bias"] == pytest.approx(step / 2, abs=1e-6)
     assert "synthesised_bias_sunlit" not in without
+    assert "psnr_synthesised_vertical" not in without
+    # split by the truth's surfaces: the left half a wall, the right half ground, and the
+    # top row no surface at all (NaN: neither)
+    upness = np.where(np.arange(w) < w // 2, 0.0, 1.0)[None].repeat(h, 0)
+    upness[2] = np.nan
+    by = _by_layer(Out(), ["v"], {"v": removed}, {"v": image}, {"v": truth},
+                   upness=lambda k: upness)
+    assert by["synthesised_vertical_share"] == pytest.approx(18 / 48)
+    assert by["psnr_synthesised_vertical"] == pytest.approx(-10 * np.log10(step ** 2), abs=1e-4)
+    assert by["psnr_synthesised_horizontal"] == np.inf  # the ground's fill is exact
 
 
 def test_multi_view_methods_are_consistent(bench, unedited):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -99,9 +100,15 @@ def _reprojection_only(scene, masks, proxy: mvframe.Proxy, ctx) -> dict[str, np.
     return out
 
 
+#: |normal . up| of the object-free truth's surfaces: below VERTICAL a wall (within 17.5
+#: degrees of vertical), above HORIZONTAL ground (within 26 degrees of horizontal)
+VERTICAL, HORIZONTAL = 0.3, 0.9
+
+
 def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
               images: dict[str, np.ndarray], truth: dict[str, np.ndarray],
-              sunlit: dict[str, Path] | None = None) -> dict[str, float]:
+              sunlit: dict[str, Path] | None = None,
+              upness: Callable[[str], np.ndarray] | None = None) -> dict[str, float]:
     """The editor's removed pixels split by its own layers: ``psnr_synthesised`` and
     ``psnr_reprojected`` (mean over the views of the PSNR within each part; reprojected
     counts every removed pixel not synthesised, from other views directly or through a
@@ -112,8 +119,16 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
     the truth's sun visibility (``sunlit``, each view's mask file, read when it is used),
     the same over the synthesised pixels the sun reaches in the truth and over those it
     does not (``synthesised_bias_sunlit``, ``synthesised_bias_shadowed``) and the sunlit
-    share (``synthesised_sunlit_share``)."""
+    share (``synthesised_sunlit_share``).
+
+    With the object-free truth's |normal . up| of each view (``upness(view id)``, (H, W),
+    NaN where it has no surface): the PSNR of the synthesised pixels on its walls and on its
+    ground (``psnr_synthesised_vertical``, ``psnr_synthesised_horizontal``, means over the
+    views that have such pixels; :data:`VERTICAL`, :data:`HORIZONTAL`) and the walls' share
+    of the synthesised pixels (``synthesised_vertical_share``)."""
     syn_psnr, rep_psnr, n_syn, n_all = [], [], 0, 0
+    by_surface: dict[str, list[float]] = {"vertical": [], "horizontal": []}
+    n_vertical = 0
     diff = {"": [0.0, 0], "_sunlit": [0.0, 0], "_shadowed": [0.0, 0]}  # name: [sum, count]
     for k in ids:
         m = masks[k]
@@ -133,6 +148,13 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
             for name, part in parts.items():
                 diff[name][0] += float(d[part].sum())
                 diff[name][1] += int(d[part].size)
+            if upness is not None:
+                u = upness(k)
+                for name, on in (("vertical", u < VERTICAL), ("horizontal", u > HORIZONTAL)):
+                    sel = syn & on
+                    if sel.any():
+                        by_surface[name].append(mvframe.metrics.psnr(images[k], truth[k], sel))
+                n_vertical += int((syn & (u < VERTICAL)).sum())
         if (m & ~syn).any():
             rep_psnr.append(mvframe.metrics.psnr(images[k], truth[k], m & ~syn))
 
@@ -146,6 +168,10 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
             r[f"synthesised_bias{name}"] = total / count if count else float("nan")
     if sunlit is not None:
         r["synthesised_sunlit_share"] = diff["_sunlit"][1] / max(1, n_syn)
+    if upness is not None:
+        for name, xs in by_surface.items():
+            r[f"psnr_synthesised_{name}"] = mean(xs)
+        r["synthesised_vertical_share"] = n_vertical / max(1, n_syn)
     return r
 
 
@@ -249,6 +275,12 @@ class InpaintBenchmark(mvframe.Benchmark):
                                                    "linear_exr") for k in ids}
         metres = scene.metric_scale or 1.0
         sunlit = _true_sunlit(gt, ids)
+        up = np.asarray(scene.up, float)
+
+        def upness(k: str) -> np.ndarray:
+            nrm = truth.render_normals(scene.view(k).camera)
+            u = np.abs(nrm @ up)
+            return np.where((nrm != 0).any(-1), u, np.nan)
         n = len(scene)
         methods = [m.strip() for m in params.methods.split(",") if m.strip()]
         for method in methods:
@@ -276,7 +308,7 @@ class InpaintBenchmark(mvframe.Benchmark):
                         lambda ip=ip: Inpaint().apply(scene, ip, ctx))
                     images = {k: out.view(k).image() for k in ids}
                     r = score(images)
-                    r.update(_by_layer(out, ids, masks, images, truth_img, sunlit))
+                    r.update(_by_layer(out, ids, masks, images, truth_img, sunlit, upness))
                     r["depth_error_m"], r["depth_coverage"] = depth_error(
                         out.proxy, truth, scene, masks, metres)
                     r["seconds_per_view"] = secs / max(1, n)
