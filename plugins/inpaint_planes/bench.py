@@ -150,11 +150,11 @@ def _by_layer(out: mvframe.Scene, ids: list[str], masks: dict[str, np.ndarray],
                 diff[name][1] += int(d[part].size)
             if upness is not None:
                 u = upness(k)
-                for name, on in (("vertical", u < VERTICAL), ("horizontal", u > HORIZONTAL)):
-                    sel = syn & on
+                walls = syn & (u < VERTICAL)
+                n_vertical += int(walls.sum())
+                for name, sel in (("vertical", walls), ("horizontal", syn & (u > HORIZONTAL))):
                     if sel.any():
                         by_surface[name].append(mvframe.metrics.psnr(images[k], truth[k], sel))
-                n_vertical += int((syn & (u < VERTICAL)).sum())
         if (m & ~syn).any():
             rep_psnr.append(mvframe.metrics.psnr(images[k], truth[k], m & ~syn))
 
@@ -277,10 +277,10 @@ class InpaintBenchmark(mvframe.Benchmark):
         sunlit = _true_sunlit(gt, ids)
         up = np.asarray(scene.up, float)
 
+        @functools.cache  # the truth's surfaces are the same for every seed
         def upness(k: str) -> np.ndarray:
             nrm = truth.render_normals(scene.view(k).camera)
-            u = np.abs(nrm @ up)
-            return np.where((nrm != 0).any(-1), u, np.nan)
+            return np.where((nrm != 0).any(-1), np.abs(nrm @ up), np.nan).astype(np.float16)
         n = len(scene)
         methods = [m.strip() for m in params.methods.split(",") if m.strip()]
         for method in methods:

@@ -189,29 +189,27 @@ class Inpaint(mvframe.Editor):
                                    vd.image_reader())
                        for vid, vd in views.items()}
             todo = [vid for vid in vids if views[vid].target.any()]
-            # a few views at a time, so that only their results are held before writing
-            step = ctx.window
-            tracker = ctx.progress.track("inpaint write-back", len(todo))
-            for i in range(0, len(todo), step):
-                batch = [_write_back_task(vid, views[vid], planes, results + done, sources)
-                         for vid in todo[i:i + step]]
-                if _parallel_numba_ok(ctx):
-                    written = ctx.map(_write_back, batch, tracker=tracker)
-                else:
-                    written = [_write_back(t) for t in batch]
-                    tracker.advance(len(batch))
-                for vid, res in zip(todo[i:i + step], written, strict=True):
-                    out.set_image(vid, res.image)
-                    out.set_mask(vid, "inpainted", res.filled)
-                    out.set_mask(vid, "inpainted_synthesised", res.synthesised)
-                    reprojected = res.filled & ~res.synthesised
-                    out.set_mask(vid, "inpainted_reprojected", reprojected)
-                    if overlays is not None:
-                        name = f"{mvframe.safe_file_name(vid)}.jpg"
-                        mvframe.imageio.write_image(overlays / name, overlay(
-                            res.image, reprojected, res.synthesised), "srgb8")
-                    for k, n in res.counts.items():
-                        stats[k] = stats.get(k, 0) + n
+            lending = results + done
+            # tasks built and results written a window at a time (ctx.imap): only a
+            # window's results are held before writing
+            tasks = (_write_back_task(vid, views[vid], planes, lending, sources)
+                     for vid in todo)
+            if _parallel_numba_ok(ctx):
+                written = ctx.imap(_write_back, tasks, "inpaint write-back", total=len(todo))
+            else:
+                written = _one_by_one(_write_back, tasks, ctx, "inpaint write-back", len(todo))
+            for vid, res in zip(todo, written, strict=True):
+                out.set_image(vid, res.image)
+                out.set_mask(vid, "inpainted", res.filled)
+                out.set_mask(vid, "inpainted_synthesised", res.synthesised)
+                reprojected = res.filled & ~res.synthesised
+                out.set_mask(vid, "inpainted_reprojected", reprojected)
+                if overlays is not None:
+                    name = f"{mvframe.safe_file_name(vid)}.jpg"
+                    mvframe.imageio.write_image(overlays / name, overlay(
+                        res.image, reprojected, res.synthesised), "srgb8")
+                for k, n in res.counts.items():
+                    stats[k] = stats.get(k, 0) + n
             done += results
         proxy = fill_holes(cleaned, planes, done)
         out.set_proxy(proxy)
@@ -360,6 +358,15 @@ def _map_masks(ctx: mvframe.RunContext, fn, vids: list[str], task, label: str
         if r is not None:
             out[vid] = r
     return out
+
+
+def _one_by_one(fn, items, ctx: mvframe.RunContext, label: str, total: int):
+    """``fn`` on each item in this process, one at a time, with its progress line (where
+    :func:`_parallel_numba_ok` refuses the executor)."""
+    tracker = ctx.progress.track(label, total)
+    for item in items:
+        yield fn(item)
+        tracker.advance()
 
 
 def _parallel_numba_ok(ctx: mvframe.RunContext) -> bool:
