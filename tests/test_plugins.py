@@ -140,6 +140,22 @@ def test_run_context_imap_holds_a_window_of_tasks_and_results(capsys):
     assert "squares: 11/11" in capsys.readouterr().err
 
 
+def test_scratch_space_of_an_unclosed_context_goes_with_the_process(tmp_path):
+    # a context its caller never closes (an API user, a test) leaves nothing in the
+    # temporary folder once the process ends; one that is closed removes it at once
+    import subprocess
+
+    code = ("import mvframe\n"
+            "a = mvframe.RunContext(); (a.scratch('kept') / 'f').write_text('x')\n"
+            "b = mvframe.RunContext(); b.scratch('closed'); b.close()\n"
+            "print(a.workdir)\n")
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip().startswith(str(tmp_path))
+    assert not list(tmp_path.glob("mvframe-*"))
+
+
 def test_hook_names_are_declared_once():
     from mvframe.core import hookspecs
 

@@ -3,8 +3,10 @@ cache folder, seed, thread count, logger, scratch space)."""
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -28,6 +30,18 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 log = logging.getLogger("mvframe")
+
+#: scratch folders that contexts of this process made for themselves and have not yet
+#: removed (:meth:`RunContext.close`); what is left of them goes when the process exits, so
+#: a context its caller never closed leaves nothing in the temporary folder
+_SCRATCH_ROOTS: set[Path] = set()
+
+
+@atexit.register
+def _remove_scratch_roots() -> None:
+    for p in list(_SCRATCH_ROOTS):
+        shutil.rmtree(p, ignore_errors=True)
+    _SCRATCH_ROOTS.clear()
 
 
 class Progress:
@@ -259,6 +273,7 @@ class RunContext:
         if self.workdir is None:
             self.workdir = Path(tempfile.mkdtemp(prefix="mvframe-"))
             self._own_workdir = True
+            _SCRATCH_ROOTS.add(self.workdir)
         p = self.workdir / f"{name}-{uuid.uuid4().hex[:6]}"
         p.mkdir(parents=True)
         return p
@@ -277,8 +292,7 @@ class RunContext:
         """Stop the executor and remove scratch space this context created itself."""
         self.executor.close()
         if self._own_workdir and self.workdir is not None:
-            import shutil
-
             shutil.rmtree(self.workdir, ignore_errors=True)
+            _SCRATCH_ROOTS.discard(self.workdir)
             self.workdir = None
             self._own_workdir = False
