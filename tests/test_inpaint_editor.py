@@ -334,9 +334,10 @@ def test_write_back_tasks_carry_only_what_lends_pixels(box_room, tmp_path, monke
     tasks = []
     real = ed._write_back_task
 
-    def spy(vid, vd, planes, results, sources):
-        t = real(vid, vd, planes, results, sources)
-        tasks.append((t, ed._WriteBack(vid, vd, planes, list(results), dict(sources))))
+    def spy(vid, vd, planes, results, sources, consensus):
+        t = real(vid, vd, planes, results, sources, consensus)
+        tasks.append((t, ed._WriteBack(vid, vd, planes, list(results), dict(sources),
+                                       consensus)))
         return t
 
     monkeypatch.setattr(ed, "_write_back_task", spy)

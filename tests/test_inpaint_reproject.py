@@ -1,12 +1,19 @@
 """Filling removed pixels from other views (reproject.py): the colour consensus that keeps
-a view from lending what stands in front of the surface where the proxy has nothing."""
+a view from lending what stands in front of the surface where the proxy has nothing, and
+the sources' consensus that lends through the plane where the proxy has no surface."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from mvframe import Camera, Proxy
-from mvframe_inpaint_planes.reproject import Source, agreeing, cleaned_depth, reproject_fill
+from mvframe_inpaint_planes.reproject import (
+    Source,
+    agreeing,
+    cleaned_depth,
+    consensus_fill,
+    reproject_fill,
+)
 
 WALL = np.array([0.2, 0.5, 0.45], np.float32)  # the wall's sRGB colour
 TRUNK = np.array([0.45, 0.3, 0.15], np.float32)  # an occluder the proxy lacks
@@ -62,3 +69,61 @@ def test_a_view_seeing_an_occluder_the_proxy_lacks_lends_nothing():
     vals2, _ = reproject_fill(target_cam, target, depth, sources[:2])
     assert np.abs(vals2 - TRUNK).max(-1).mean() < 1e-5
 
+
+
+def _textured_wall(cam: Camera) -> np.ndarray:
+    """The plane y = 0 as ``cam`` sees it, painted with smooth stripes (sRGB, (H, W, 3))."""
+    o, d = cam.rays()
+    X = o + (-o[1] / d[..., 1])[..., None] * d
+    x, z = X[..., 0], X[..., 2]
+    return np.stack([0.5 + 0.3 * np.sin(9 * x + 2 * z), 0.5 + 0.3 * np.sin(7 * z - 3 * x),
+                     0.5 + 0.2 * np.sin(11 * x) * np.cos(5 * z)], -1).astype(np.float32)
+
+
+def _consensus_case(trunk_lacked: bool = True):
+    """A target view of a striped wall and four sources, none with proxy surface on the
+    wall (MVS failed there); the nearest has an occluder its proxy has in front of the
+    middle, the second (with ``trunk_lacked``) a trunk its proxy lacks."""
+    target_cam = _camera(0, 0.0)
+    target = np.zeros((48, 64), bool)
+    target[14:34, 20:44] = True
+    sources = []
+    for i, x in enumerate([0.7, -0.9, 1.4, -1.6], start=1):
+        cam = _camera(i, x)
+        img = _textured_wall(cam)
+        depth = np.zeros((48, 64), np.float32)
+        if i == 1:
+            img[:, 20:44] = TRUNK
+            depth[:, 20:44] = 1.0
+        if i == 2 and trunk_lacked:
+            img[:, 30:36] = TRUNK
+        sources.append(Source(cam.id, cam, depth, None, lambda img=img: img))
+    rows, cols = np.nonzero(target)
+    true_z = cleaned_depth(_wall(), target_cam)[rows, cols]
+    return target_cam, target, sources, true_z, _textured_wall(target_cam)[rows, cols]
+
+
+def test_the_consensus_fill_lends_through_the_plane_where_the_proxy_has_no_surface():
+    cam, target, sources, true_z, truth = _consensus_case()
+    rows, cols = np.nonzero(target)
+    # the proxy has no surface anywhere: the proxy's reprojection lends nothing
+    _, ok0 = reproject_fill(cam, target, np.zeros((48, 64), np.float32), sources)
+    assert not ok0.any()
+    # through the (right) plane the sources that agree lend, the mean of their colours
+    none = np.zeros(len(rows))
+    vals, ok = consensus_fill(cam, target, [none, true_z], sources)
+    assert ok.mean() > 0.6
+    assert np.abs(vals[ok] - truth[ok]).mean() < 0.01
+    # nothing of the occluder the nearest view's proxy has, nor of the trunk the second's
+    # lacks (where that view sees it, the sources disagree and nothing is lent)
+    assert np.abs(vals[ok] - TRUNK).max(-1).min() > 0.05
+    uv, _ = sources[1].camera.project(cam.unproject(np.stack([cols + 0.5, rows + 0.5], -1),
+                                                    true_z))
+    behind_trunk = (uv[:, 0] >= 31) & (uv[:, 0] < 35)
+    assert behind_trunk.any() and not ok[behind_trunk].any()
+    # the cleaned proxy's depth comes first: given it, the plane is not used
+    vals1, ok1 = consensus_fill(cam, target, [true_z, 0.5 * true_z], sources)
+    np.testing.assert_array_equal(ok1, ok)
+    # through a plane 8 % too near the stripes disagree: little is lent, and it is right
+    _, ok_off = consensus_fill(cam, target, [none, 0.92 * true_z], sources)
+    assert ok_off.mean() < 0.5 * ok.mean()

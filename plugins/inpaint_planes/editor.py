@@ -19,7 +19,7 @@ from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import MAX_SIZE, GroupResult, Settings, inpaint_group
 from .rectify import RectifiedGrid, apply_homography, footprint
-from .reproject import COLOUR_TOL, Source, cleaned_depth, reproject_fill, visible
+from .reproject import COLOUR_TOL, Source, cleaned_depth, consensus_fill, reproject_fill, visible
 
 
 class InpaintParams(mvframe.Params):
@@ -71,6 +71,12 @@ class InpaintParams(mvframe.Params):
         "'vote' removes it when it is seen in targets more often than outside them, which "
         "also drops an object's vertices that an MVS proxy fattens past its masks or leaves "
         "unhidden where it lacks an occluder (docs/inpaint.md)")
+    consensus_fill: bool = Field(True, description="where the cleaned proxy has no surface "
+                                 "behind the selection, reproject through the assigned plane, "
+                                 "and lend wherever the nearest views agree on the point, "
+                                 "with their mean colour (beyond the thesis, "
+                                 "docs/inpaint.md); --no-consensus-fill: only through the "
+                                 "cleaned proxy, as 3.4.4")
     seed: int | None = Field(None, description="random seed (default: the run's --seed)")
 
     @model_validator(mode="after")
@@ -192,7 +198,8 @@ class Inpaint(mvframe.Editor):
             lending = results + done
             # tasks built and results written a window at a time (ctx.imap): only a
             # window's results are held before writing
-            tasks = (_write_back_task(vid, views[vid], planes, lending, sources)
+            tasks = (_write_back_task(vid, views[vid], planes, lending, sources,
+                                      params.consensus_fill)
                      for vid in todo)
             if _parallel_numba_ok(ctx):
                 written = ctx.imap(_write_back, tasks, "inpaint write-back", total=len(todo))
@@ -435,6 +442,7 @@ class _WriteBack:
     planes: list[Plane]
     results: list[GroupResult]
     sources: dict[str, Source]
+    consensus: bool = True  # --consensus-fill
 
 
 @dataclass(frozen=True)
@@ -453,7 +461,7 @@ def _inside(grid: RectifiedGrid, coords: np.ndarray, margin: float = 0.0) -> np.
 
 
 def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[GroupResult],
-                     sources: dict[str, Source]) -> _WriteBack:
+                     sources: dict[str, Source], consensus: bool = True) -> _WriteBack:
     """The view's write-back task with only what :func:`_write_back` can use of
     ``results`` and ``sources``, so that what a task carries to a process or a Ray worker
     grows with the groups the view sees, not with every cluster done: the results some
@@ -476,20 +484,28 @@ def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[
         if any(_inside(lv.grid, apply_homography(lv.grid.homography_from(cam), uv[on]),
                        1.0).any() for lv in res.levels):
             kept.append(res)
-    own = sources[vid]
-    d = own.depth[rows, cols]
+    return _WriteBack(vid, vd, planes, kept, _lenders(vid, vd, sources), consensus)
+
+
+def _lenders(vid: str, vd: ViewData, sources: dict[str, Source]) -> dict[str, Source]:
+    """The view's own source and the other views that see some target pixel's
+    cleaned-proxy point: the only ones that can lend through the proxy, and the ones the
+    sources' consensus draws on (so the write-back gives the same from these as from all)."""
+    rows, cols = np.nonzero(vd.target)
+    d = sources[vid].depth[rows, cols]
     has = np.isfinite(d) & (d > 0)
-    X = cam.unproject(uv[has], d[has])
-    lenders = {k: src for k, src in sources.items()
-               if k == vid or (len(X) and len(visible(src, X)[0]))}
-    return _WriteBack(vid, vd, planes, kept, lenders)
+    X = vd.camera.unproject(np.stack([cols[has] + 0.5, rows[has] + 0.5], -1), d[has])
+    return {k: src for k, src in sources.items()
+            if k == vid or (len(X) and len(visible(src, X)[0]))}
 
 
 def _write_back(t: _WriteBack) -> _Written:
     """Fill the view's target pixels (3.4.4): first from the other views that see their
-    cleaned-proxy point (reproject.py), then the rest from the rectified results;
-    Poisson blend with the surroundings, record which were synthesised and count the
-    pixels of each kind (reprojected, plane, membrane)."""
+    cleaned-proxy point (reproject.py), and with ``consensus`` from the nearest that agree
+    on the pixel's point on the cleaned proxy or its plane (:func:`reproject.consensus_fill`;
+    where they agree, their mean colour replaces the proxy's), then the rest from the
+    rectified results; Poisson blend with the surroundings, record which were synthesised
+    and count the pixels of each kind (reprojected, plane, membrane)."""
     vid, vd, planes, results, sources = t.vid, t.view, t.planes, t.results, t.sources
     cam = vd.camera
     image = vd.srgb()
@@ -498,8 +514,14 @@ def _write_back(t: _WriteBack) -> _Written:
     new = image.copy()
     rows, cols = np.nonzero(vd.target)
     uv = np.stack([cols + 0.5, rows + 0.5], -1)
-    vals, ok = reproject_fill(cam, vd.target, sources[vid].depth,
-                              [s for k, s in sources.items() if k != vid])
+    others = [s for k, s in _lenders(vid, vd, sources).items() if k != vid]
+    vals, ok = reproject_fill(cam, vd.target, sources[vid].depth, others)
+    if t.consensus:
+        found, sok = consensus_fill(cam, vd.target, [sources[vid].depth[rows, cols],
+                                                     _plane_depth(cam, planes, vd.plane,
+                                                                  rows, cols)], others)
+        vals[sok] = found[sok]
+        ok |= sok
     new[rows[ok], cols[ok]] = vals[ok]
     filled[rows[ok], cols[ok]] = True
     reproj = filled.copy()
@@ -580,6 +602,25 @@ def _write_back(t: _WriteBack) -> _Written:
     return _Written(mvframe.imageio.srgb_to_linear(np.clip(new, 0, 1)), filled,
                     synth & filled, {"reprojected_pixels": n_reproj,
                                      "plane_pixels": plane_px, "membrane_pixels": membrane})
+
+
+def _plane_depth(cam: mvframe.Camera, planes: list[Plane], labels: np.ndarray,
+                 rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Camera depth (N,) of pixels (rows, cols) on the plane ``labels`` (H, W) assigns
+    them, NaN where it assigns none or the ray misses it."""
+    uv = np.stack([cols + 0.5, rows + 0.5], -1).astype(np.float64)
+    origin, dirs = cam.rays(uv)
+    z = np.full(len(rows), np.nan)
+    lab = labels[rows, cols]
+    for i, plane in enumerate(planes):
+        on = np.flatnonzero(lab == i)
+        if not len(on):
+            continue
+        s = plane.intersect_rays(origin, dirs[on])
+        hit = np.isfinite(s)
+        _, zz = cam.project(origin + np.where(hit, s, 0.0)[:, None] * dirs[on])
+        z[on] = np.where(hit & (zz > 0), zz, np.nan)
+    return z
 
 
 #: the output scene's folder of overlays, one ``<view id>.jpg`` per edited view (the id as

@@ -9,6 +9,20 @@ views by construction. The source is the nearest view (camera centres) that sees
 point and whose colour agrees with the other views that see it (:func:`agreeing`: a
 trunk the proxy lacks, in front of the surface in one view, is outvoted); what no view
 sees is left to the rectified-plane inpainting.
+
+Beyond the thesis, :func:`consensus_fill` lends through the plane where the proxy has no
+surface, and lets the sources' agreement, not the proxy, say whether they see the point.
+On the synthetic streets MVS fails first on the dark, noisy ground, and the cleaned proxy
+has surface behind few of a removed car's pixels (16 % on street24_rec); the rest can only
+go through the pixel's assigned plane, whose depth is a few per cent off, and through
+sources whose proxy has no surface there either, which :func:`visible` never counts as
+seeing. Given the truth's depth, the fill would gain 0.6-1.0 dB (docs/benchmarks.md,
+issue 6, session 31). So each target pixel's point, at the cleaned proxy's depth or else
+its plane's, is looked up in the nearest sources that do not hide it behind their own
+proxy; where they agree (images smoothed against the render noise, their disagreement
+averaged over a window of target pixels) it takes their mean colour, which averages their
+noise too. Searching depths around that point for the best agreement was tried and dropped:
+on these renders the best-agreeing depth was further from the truth than the plane's.
 """
 
 from __future__ import annotations
@@ -26,6 +40,19 @@ REL_TOL = 0.02
 CONSENSUS = 5
 #: most a lent colour may differ from the sources' median (mean over channels, sRGB)
 COLOUR_TOL = 0.1
+
+# -- the sources' consensus (consensus_fill) --
+#: the nearest sources (camera centres) a point is looked up in
+CONSENSUS_SOURCES = 6
+#: Gaussian smoothing of the images before they are compared, pixels
+CONSENSUS_SIGMA = 1.0
+#: side of the square window of target pixels the sources' disagreement is averaged over
+CONSENSUS_WINDOW = 7
+#: the most the sources may disagree (the window's mean absolute deviation from their
+#: mean, sRGB) for them to lend
+CONSENSUS_TOL = 0.04
+#: a source pixel whose proxy lies nearer than the point by this share of its depth hides it
+HIDE_TOL = 0.03
 
 
 @dataclass
@@ -131,6 +158,81 @@ def agreeing(colours: np.ndarray, valid: np.ndarray, tol: float = COLOUR_TOL,
         ok[np.argmin(dev[:, none], 0), np.flatnonzero(none)] = True
         agree[:, sel] = ok
     return agree
+
+
+def _sample_sources(sources: list[Source], images: list[np.ndarray], X: np.ndarray,
+                    has: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Colours (K, N, C) of points X (N, 3) in each source's image and where the source
+    lends them (K, N): in its image, outside its target, not behind its own proxy."""
+    colours = np.zeros((len(sources), len(X), images[0].shape[-1]), np.float32)
+    valid = np.zeros((len(sources), len(X)), bool)
+    for k, (src, img) in enumerate(zip(sources, images, strict=True)):
+        cam = src.camera
+        uv, z = cam.project(X)
+        ok = has & (z > 0) & cam.in_image(uv)
+        c = np.clip(uv[:, 0].astype(int), 0, cam.width - 1)
+        r = np.clip(uv[:, 1].astype(int), 0, cam.height - 1)
+        if src.target is not None:
+            ok &= ~src.target[r, c]
+        dk = src.depth[r, c]
+        ok &= ~((dk > 0) & (dk < z * (1.0 - HIDE_TOL)))
+        idx = np.flatnonzero(ok)
+        if len(idx):
+            colours[k, idx] = mvframe.geometry.bilinear_sample(img, uv[idx])
+        valid[k] = ok
+    return colours, valid
+
+
+def consensus_fill(camera: mvframe.Camera, target: np.ndarray, bases: list[np.ndarray],
+                   sources: list[Source]) -> tuple[np.ndarray, np.ndarray]:
+    """Colours for the ``target`` pixels (H, W bool) where the sources agree on the point
+    (the module's docstring).
+
+    ``bases`` are depths (N,) of the N target pixels in row-major order (NaN or 0 where a
+    base has none), in order of trust: the cleaned proxy's, then the assigned plane's; each
+    pixel's point is at the first that has one. The :data:`CONSENSUS_SOURCES` nearest
+    sources lend it unless it falls in their target or behind their own proxy
+    (:data:`HIDE_TOL`). Their disagreement is the mean absolute deviation of their smoothed
+    colours from their mean (two or more lending), averaged over a
+    :data:`CONSENSUS_WINDOW` window of target pixels; under :data:`CONSENSUS_TOL` the pixel
+    takes the mean of their colours.
+
+    Returns ``values`` (N, C) float32 and ``ok`` (N,) bool as :func:`reproject_fill`."""
+    import cv2
+
+    rows, cols = np.nonzero(target)
+    n, (h, w) = len(rows), target.shape
+    z = np.full(n, np.nan)
+    for b in reversed(bases):
+        b = np.asarray(b, np.float64)
+        z = np.where(b > 0, b, z)
+    srcs = sorted(sources, key=lambda s: float(np.linalg.norm(s.camera.center
+                                                                - camera.center)))
+    srcs = srcs[:CONSENSUS_SOURCES]
+    has = np.isfinite(z)
+    if not srcs or not has.any():
+        return np.full((n, 3), np.nan, np.float32), np.zeros(n, bool)
+    images = [s.image() for s in srcs]
+    X = camera.unproject(np.stack([cols + 0.5, rows + 0.5], -1), np.where(has, z, 1.0))
+    smooth = [cv2.GaussianBlur(im, (0, 0), CONSENSUS_SIGMA) for im in images]
+    colours, valid = _sample_sources(srcs, smooth, X, has)
+    k = valid.sum(0)
+    mean = (colours * valid[..., None]).sum(0) / np.maximum(k, 1)[:, None]
+    dev = (np.abs(colours - mean).mean(-1) * valid).sum(0) / np.maximum(k, 1)
+    two = k >= 2
+    total, count = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
+    total[rows[two], cols[two]] = dev[two]
+    count[rows[two], cols[two]] = 1.0
+    win = (CONSENSUS_WINDOW, CONSENSUS_WINDOW)
+    spread = cv2.boxFilter(total, -1, win, normalize=False) / np.maximum(
+        cv2.boxFilter(count, -1, win, normalize=False), 1e-6)
+    ok = two & (spread[rows, cols] < CONSENSUS_TOL)
+    values = np.full((n, images[0].shape[-1]), np.nan, np.float32)
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        colours, valid = _sample_sources(srcs, images, X[idx], np.ones(len(idx), bool))
+        values[idx] = (colours * valid[..., None]).sum(0) / np.maximum(valid.sum(0), 1)[:, None]
+    return values, ok
 
 
 def cleaned_depth(proxy: mvframe.Proxy, camera: mvframe.Camera) -> np.ndarray:
