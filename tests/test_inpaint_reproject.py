@@ -80,10 +80,10 @@ def _textured_wall(cam: Camera) -> np.ndarray:
                      0.5 + 0.2 * np.sin(11 * x) * np.cos(5 * z)], -1).astype(np.float32)
 
 
-def _consensus_case(trunk_lacked: bool = True):
+def _consensus_case():
     """A target view of a striped wall and four sources, none with proxy surface on the
     wall (MVS failed there); the nearest has an occluder its proxy has in front of the
-    middle, the second (with ``trunk_lacked``) a trunk its proxy lacks."""
+    middle, the second a trunk its proxy lacks."""
     target_cam = _camera(0, 0.0)
     target = np.zeros((48, 64), bool)
     target[14:34, 20:44] = True
@@ -95,7 +95,7 @@ def _consensus_case(trunk_lacked: bool = True):
         if i == 1:
             img[:, 20:44] = TRUNK
             depth[:, 20:44] = 1.0
-        if i == 2 and trunk_lacked:
+        if i == 2:
             img[:, 30:36] = TRUNK
         sources.append(Source(cam.id, cam, depth, None, lambda img=img: img))
     rows, cols = np.nonzero(target)
@@ -124,6 +124,7 @@ def test_the_consensus_fill_lends_through_the_plane_where_the_proxy_has_no_surfa
     # the cleaned proxy's depth comes first: given it, the plane is not used
     vals1, ok1 = consensus_fill(cam, target, [true_z, 0.5 * true_z], sources)
     np.testing.assert_array_equal(ok1, ok)
-    # through a plane 8 % too near the stripes disagree: little is lent, and it is right
+    np.testing.assert_allclose(vals1[ok], vals[ok])
+    # through a plane 8 % too near the stripes disagree: nothing is lent
     _, ok_off = consensus_fill(cam, target, [none, 0.92 * true_z], sources)
-    assert ok_off.mean() < 0.5 * ok.mean()
+    assert not ok_off.any()
