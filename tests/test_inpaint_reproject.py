@@ -70,7 +70,6 @@ def test_a_view_seeing_an_occluder_the_proxy_lacks_lends_nothing():
     assert np.abs(vals2 - TRUNK).max(-1).mean() < 1e-5
 
 
-
 def _textured_wall(cam: Camera) -> np.ndarray:
     """The plane y = 0 as ``cam`` sees it, painted with smooth stripes (sRGB, (H, W, 3))."""
     o, d = cam.rays()

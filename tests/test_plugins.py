@@ -145,14 +145,15 @@ def test_scratch_space_of_an_unclosed_context_goes_with_the_process(tmp_path):
     # temporary folder once the process ends; one that is closed removes it at once
     import subprocess
 
-    code = ("import mvframe\n"
+    code = ("import os, mvframe\n"
             "a = mvframe.RunContext(); (a.scratch('kept') / 'f').write_text('x')\n"
-            "b = mvframe.RunContext(); b.scratch('closed'); b.close()\n"
-            "print(a.workdir)\n")
+            "b = mvframe.RunContext(); root = b.scratch('closed').parent; b.close()\n"
+            "print(a.workdir, os.path.exists(root))\n")
     env = {**os.environ, "TMPDIR": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, check=True)
-    assert out.stdout.strip().startswith(str(tmp_path))
+    kept, closed_left = out.stdout.split()
+    assert kept.startswith(str(tmp_path)) and closed_left == "False"
     assert not list(tmp_path.glob("mvframe-*"))
 
 
