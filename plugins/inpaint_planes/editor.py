@@ -18,7 +18,7 @@ from .extents import ViewData, find_regions, group_regions, set_extents
 from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import MAX_SIZE, GroupResult, Settings, inpaint_group
-from .rectify import RectifiedGrid, apply_homography, footprint
+from .rectify import RectifiedGrid, apply_homography, footprint, rays_to_plane
 from .reproject import COLOUR_TOL, Source, cleaned_depth, consensus_fill, reproject_fill, visible
 
 
@@ -442,7 +442,7 @@ class _WriteBack:
     planes: list[Plane]
     results: list[GroupResult]
     sources: dict[str, Source]
-    consensus: bool = True  # --consensus-fill
+    consensus: bool = True  # --consensus-fill (the editor's default)
 
 
 @dataclass(frozen=True)
@@ -461,7 +461,7 @@ def _inside(grid: RectifiedGrid, coords: np.ndarray, margin: float = 0.0) -> np.
 
 
 def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[GroupResult],
-                     sources: dict[str, Source], consensus: bool = True) -> _WriteBack:
+                     sources: dict[str, Source], consensus: bool) -> _WriteBack:
     """The view's write-back task with only what :func:`_write_back` can use of
     ``results`` and ``sources``, so that what a task carries to a process or a Ray worker
     grows with the groups the view sees, not with every cluster done: the results some
@@ -517,9 +517,9 @@ def _write_back(t: _WriteBack) -> _Written:
     others = [s for k, s in _lenders(vid, vd, sources).items() if k != vid]
     vals, ok = reproject_fill(cam, vd.target, sources[vid].depth, others)
     if t.consensus:
-        found, sok = consensus_fill(cam, vd.target, [sources[vid].depth[rows, cols],
-                                                     _plane_depth(cam, planes, vd.plane,
-                                                                  rows, cols)], others)
+        found, sok = consensus_fill(cam, vd.target, [
+            sources[vid].depth[rows, cols], _plane_depth(cam, planes, vd.plane[rows, cols], uv)],
+            others)
         vals[sok] = found[sok]
         ok |= sok
     new[rows[ok], cols[ok]] = vals[ok]
@@ -605,22 +605,15 @@ def _write_back(t: _WriteBack) -> _Written:
 
 
 def _plane_depth(cam: mvframe.Camera, planes: list[Plane], labels: np.ndarray,
-                 rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Camera depth (N,) of pixels (rows, cols) on the plane ``labels`` (H, W) assigns
-    them, NaN where it assigns none or the ray misses it."""
-    uv = np.stack([cols + 0.5, rows + 0.5], -1).astype(np.float64)
-    origin, dirs = cam.rays(uv)
-    z = np.full(len(rows), np.nan)
-    lab = labels[rows, cols]
+                 uv: np.ndarray) -> np.ndarray:
+    """Camera depth (N,) of pixels uv (N, 2) on the plane each is assigned (``labels``
+    (N,), -1 for none), NaN where it has none or the ray misses it."""
+    z = np.full(len(uv), np.nan)
     for i, plane in enumerate(planes):
-        on = np.flatnonzero(lab == i)
-        if not len(on):
-            continue
-        s = plane.intersect_rays(origin, dirs[on])
-        hit = np.isfinite(s)
-        _, zz = cam.project(origin + np.where(hit, s, 0.0)[:, None] * dirs[on])
-        z[on] = np.where(hit & (zz > 0), zz, np.nan)
-    return z
+        on = np.flatnonzero(labels == i)
+        if len(on):
+            z[on] = cam.project(rays_to_plane(cam, plane, uv[on]))[1]
+    return np.where(z > 0, z, np.nan)
 
 
 #: the output scene's folder of overlays, one ``<view id>.jpg`` per edited view (the id as

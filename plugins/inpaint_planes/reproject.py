@@ -121,11 +121,13 @@ def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
     return values, ok
 
 
-def visible(src: Source, X: np.ndarray, rel_tol: float = REL_TOL
-            ) -> tuple[np.ndarray, np.ndarray]:
+def visible(src: Source, X: np.ndarray, rel_tol: float = REL_TOL,
+            hide_tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which points X (N, 3) the source sees: in its image, outside its target, its
-    cleaned proxy at the point's depth within ``rel_tol``. Returns their indices (M,) and
-    their image coordinates there (M, 2)."""
+    cleaned proxy at the point's depth within ``rel_tol``; with ``hide_tol``, its proxy
+    not nearer than the point by more than that share of its depth (no surface there
+    counts as seen: :func:`consensus_fill`'s test). Returns their indices (M,) and their
+    image coordinates there (M, 2)."""
     cam = src.camera
     uv, z = cam.project(X)
     inside = np.flatnonzero((z > 0) & cam.in_image(uv))
@@ -133,7 +135,10 @@ def visible(src: Source, X: np.ndarray, rel_tol: float = REL_TOL
     c = np.clip(uv[:, 0].astype(int), 0, cam.width - 1)
     r = np.clip(uv[:, 1].astype(int), 0, cam.height - 1)
     dk = src.depth[r, c]
-    seen = np.isfinite(dk) & (np.abs(dk - z) < rel_tol * z)
+    if hide_tol is None:
+        seen = np.isfinite(dk) & (np.abs(dk - z) < rel_tol * z)
+    else:
+        seen = ~((dk > 0) & (dk < z * (1.0 - hide_tol)))
     if src.target is not None:
         seen &= ~src.target[r, c]
     return inside[seen], uv[seen]
@@ -160,26 +165,17 @@ def agreeing(colours: np.ndarray, valid: np.ndarray, tol: float = COLOUR_TOL,
     return agree
 
 
-def _sample_sources(sources: list[Source], images: list[np.ndarray], X: np.ndarray,
-                    has: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _sample_sources(sources: list[Source], images: list[np.ndarray], X: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Colours (K, N, C) of points X (N, 3) in each source's image and where the source
-    lends them (K, N): in its image, outside its target, not behind its own proxy."""
+    lends them (K, N): :func:`visible` with :data:`HIDE_TOL`."""
     colours = np.zeros((len(sources), len(X), images[0].shape[-1]), np.float32)
     valid = np.zeros((len(sources), len(X)), bool)
     for k, (src, img) in enumerate(zip(sources, images, strict=True)):
-        cam = src.camera
-        uv, z = cam.project(X)
-        ok = has & (z > 0) & cam.in_image(uv)
-        c = np.clip(uv[:, 0].astype(int), 0, cam.width - 1)
-        r = np.clip(uv[:, 1].astype(int), 0, cam.height - 1)
-        if src.target is not None:
-            ok &= ~src.target[r, c]
-        dk = src.depth[r, c]
-        ok &= ~((dk > 0) & (dk < z * (1.0 - HIDE_TOL)))
-        idx = np.flatnonzero(ok)
+        idx, uv = visible(src, X, hide_tol=HIDE_TOL)
         if len(idx):
-            colours[k, idx] = mvframe.geometry.bilinear_sample(img, uv[idx])
-        valid[k] = ok
+            colours[k, idx] = mvframe.geometry.bilinear_sample(img, uv)
+        valid[k, idx] = True
     return colours, valid
 
 
@@ -209,29 +205,30 @@ def consensus_fill(camera: mvframe.Camera, target: np.ndarray, bases: list[np.nd
     srcs = sorted(sources, key=lambda s: float(np.linalg.norm(s.camera.center
                                                                 - camera.center)))
     srcs = srcs[:CONSENSUS_SOURCES]
-    has = np.isfinite(z)
-    if not srcs or not has.any():
-        return np.full((n, 3), np.nan, np.float32), np.zeros(n, bool)
+    has = np.flatnonzero(np.isfinite(z))
+    ok = np.zeros(n, bool)
+    if not srcs or not len(has):
+        return np.full((n, 3), np.nan, np.float32), ok
     images = [s.image() for s in srcs]
-    X = camera.unproject(np.stack([cols + 0.5, rows + 0.5], -1), np.where(has, z, 1.0))
+    values = np.full((n, images[0].shape[-1]), np.nan, np.float32)
+    X = camera.unproject(np.stack([cols[has] + 0.5, rows[has] + 0.5], -1), z[has])
     smooth = [cv2.GaussianBlur(im, (0, 0), CONSENSUS_SIGMA) for im in images]
-    colours, valid = _sample_sources(srcs, smooth, X, has)
+    colours, valid = _sample_sources(srcs, smooth, X)
     k = valid.sum(0)
     mean = (colours * valid[..., None]).sum(0) / np.maximum(k, 1)[:, None]
     dev = (np.abs(colours - mean).mean(-1) * valid).sum(0) / np.maximum(k, 1)
-    two = k >= 2
+    two = has[k >= 2]
     total, count = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
-    total[rows[two], cols[two]] = dev[two]
+    total[rows[two], cols[two]] = dev[k >= 2]
     count[rows[two], cols[two]] = 1.0
     win = (CONSENSUS_WINDOW, CONSENSUS_WINDOW)
     spread = cv2.boxFilter(total, -1, win, normalize=False) / np.maximum(
         cv2.boxFilter(count, -1, win, normalize=False), 1e-6)
-    ok = two & (spread[rows, cols] < CONSENSUS_TOL)
-    values = np.full((n, images[0].shape[-1]), np.nan, np.float32)
-    idx = np.flatnonzero(ok)
-    if len(idx):
-        colours, valid = _sample_sources(srcs, images, X[idx], np.ones(len(idx), bool))
-        values[idx] = (colours * valid[..., None]).sum(0) / np.maximum(valid.sum(0), 1)[:, None]
+    agree = (k >= 2) & (spread[rows[has], cols[has]] < CONSENSUS_TOL)
+    if agree.any():
+        colours, valid = _sample_sources(srcs, images, X[agree])
+        values[has[agree]] = (colours * valid[..., None]).sum(0) / valid.sum(0)[:, None]
+        ok[has[agree]] = True
     return values, ok
 
 
