@@ -334,10 +334,10 @@ def test_write_back_tasks_carry_only_what_lends_pixels(box_room, tmp_path, monke
     tasks = []
     real = ed._write_back_task
 
-    def spy(vid, vd, planes, results, sources, consensus):
-        t = real(vid, vd, planes, results, sources, consensus)
+    def spy(vid, vd, planes, results, sources, consensus, exposure):
+        t = real(vid, vd, planes, results, sources, consensus, exposure)
         tasks.append((t, ed._WriteBack(vid, vd, planes, list(results), dict(sources),
-                                       consensus)))
+                                       consensus, exposure)))
         return t
 
     monkeypatch.setattr(ed, "_write_back_task", spy)

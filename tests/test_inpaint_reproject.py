@@ -1,18 +1,22 @@
 """Filling removed pixels from other views (reproject.py): the colour consensus that keeps
-a view from lending what stands in front of the surface where the proxy has nothing, and
-the sources' consensus that lends through the plane where the proxy has no surface."""
+a view from lending what stands in front of the surface where the proxy has nothing, the
+sources' consensus that lends through the plane where the proxy has no surface, and the
+sources' exposure brought to the view's."""
 
 from __future__ import annotations
 
 import numpy as np
 
+import mvframe
 from mvframe import Camera, Proxy
 from mvframe_inpaint_planes.reproject import (
     Source,
     agreeing,
     cleaned_depth,
     consensus_fill,
+    exposure_gains,
     reproject_fill,
+    with_gain,
 )
 
 WALL = np.array([0.2, 0.5, 0.45], np.float32)  # the wall's sRGB colour
@@ -127,3 +131,36 @@ def test_the_consensus_fill_lends_through_the_plane_where_the_proxy_has_no_surfa
     # through a plane 8 % too near the stripes disagree: nothing is lent
     _, ok_off = consensus_fill(cam, target, [none, 0.92 * true_z], sources)
     assert not ok_off.any()
+
+
+def test_what_a_differently_exposed_view_lends_takes_the_edited_views_exposure():
+    wall = _wall()
+    cam = _camera(0, 0.0)
+    target = np.zeros((48, 64), bool)
+    target[16:32, 22:42] = True
+    own = 0.6 * _textured_wall(cam)  # sRGB under 0.5: linear under 0.22, doubled unclipped
+    # three views exposed and white-balanced otherwise (linear gains per channel)
+    exposures = [np.array([2.0, 1.6, 1.2]), np.array([0.5, 0.5, 0.6]), np.ones(3)]
+    sources = []
+    for i, (x, g) in enumerate(zip([0.6, -0.8, 1.3], exposures, strict=True), start=1):
+        c = _camera(i, x)
+        lin = mvframe.imageio.srgb_to_linear(0.6 * _textured_wall(c)) * g.astype(np.float32)
+        img = mvframe.imageio.linear_to_srgb(lin)
+        sources.append(Source(c.id, c, cleaned_depth(wall, c), None, lambda img=img: img))
+    depth = cleaned_depth(wall, cam)
+    gains = exposure_gains(cam, target, depth, own, sources)
+    for src, g in zip(sources, exposures, strict=True):
+        np.testing.assert_allclose(gains[src.id], g, rtol=0.03)
+    rows, cols = np.nonzero(target)
+    truth = own[rows, cols]
+    # the nearest view lends: as it is, its exposure; brought to the view's, the view's own
+    raw, ok = reproject_fill(cam, target, depth, sources)
+    assert ok.all() and np.abs(raw - truth).mean() > 0.05
+    matched, ok = reproject_fill(cam, target, depth,
+                                 [with_gain(s, gains[s.id]) for s in sources])
+    assert ok.all() and np.abs(matched - truth).mean() < 0.01
+    # a view that shares too little of the surface around the target is left as it is
+    away = Camera.look_at("v9", [30.0, -4.0, 0.0], [30.0, 0.0, 0.0], (0, 0, 1), 64, 48,
+                          fov_x_degrees=60.0)
+    lone = Source("v9", away, cleaned_depth(wall, away), None, lambda: own)
+    assert np.array_equal(exposure_gains(cam, target, depth, own, [lone])["v9"], np.ones(3))

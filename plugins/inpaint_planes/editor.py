@@ -19,7 +19,16 @@ from .planes import ALPHA_M, Plane, estimate_planes
 from .proxyfill import Cleaning, fill_holes, kept_faces, submesh
 from .rectified import MAX_SIZE, GroupResult, Settings, inpaint_group
 from .rectify import RectifiedGrid, apply_homography, footprint, rays_to_plane
-from .reproject import COLOUR_TOL, Source, cleaned_depth, consensus_fill, reproject_fill, visible
+from .reproject import (
+    COLOUR_TOL,
+    Source,
+    cleaned_depth,
+    consensus_fill,
+    exposure_gains,
+    reproject_fill,
+    visible,
+    with_gain,
+)
 
 
 class InpaintParams(mvframe.Params):
@@ -77,6 +86,10 @@ class InpaintParams(mvframe.Params):
                                  "with their mean colour (beyond the thesis, "
                                  "docs/inpaint.md); --no-consensus-fill: only through the "
                                  "cleaned proxy, as 3.4.4")
+    exposure_match: bool = Field(True, description="bring what another view lends to the "
+                                 "edited view's exposure and white balance, measured on the "
+                                 "surface both see around the selection (beyond the thesis, "
+                                 "docs/inpaint.md); --no-exposure-match: lent as it is")
     seed: int | None = Field(None, description="random seed (default: the run's --seed)")
 
     @model_validator(mode="after")
@@ -199,7 +212,7 @@ class Inpaint(mvframe.Editor):
             # tasks built and results written a window at a time (ctx.imap): only a
             # window's results are held before writing
             tasks = (_write_back_task(vid, views[vid], planes, lending, sources,
-                                      params.consensus_fill)
+                                      params.consensus_fill, params.exposure_match)
                      for vid in todo)
             if _parallel_numba_ok(ctx):
                 written = ctx.imap(_write_back, tasks, "inpaint write-back", total=len(todo))
@@ -443,6 +456,7 @@ class _WriteBack:
     results: list[GroupResult]
     sources: dict[str, Source]
     consensus: bool = True  # --consensus-fill (the editor's default)
+    exposure: bool = True  # --exposure-match (the editor's default)
 
 
 @dataclass(frozen=True)
@@ -461,7 +475,8 @@ def _inside(grid: RectifiedGrid, coords: np.ndarray, margin: float = 0.0) -> np.
 
 
 def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[GroupResult],
-                     sources: dict[str, Source], consensus: bool) -> _WriteBack:
+                     sources: dict[str, Source], consensus: bool, exposure: bool
+                     ) -> _WriteBack:
     """The view's write-back task with only what :func:`_write_back` can use of
     ``results`` and ``sources``, so that what a task carries to a process or a Ray worker
     grows with the groups the view sees, not with every cluster done: the results some
@@ -484,7 +499,7 @@ def _write_back_task(vid: str, vd: ViewData, planes: list[Plane], results: list[
         if any(_inside(lv.grid, apply_homography(lv.grid.homography_from(cam), uv[on]),
                        1.0).any() for lv in res.levels):
             kept.append(res)
-    return _WriteBack(vid, vd, planes, kept, _lenders(vid, vd, sources), consensus)
+    return _WriteBack(vid, vd, planes, kept, _lenders(vid, vd, sources), consensus, exposure)
 
 
 def _lenders(vid: str, vd: ViewData, sources: dict[str, Source]) -> dict[str, Source]:
@@ -501,7 +516,8 @@ def _lenders(vid: str, vd: ViewData, sources: dict[str, Source]) -> dict[str, So
 
 def _write_back(t: _WriteBack) -> _Written:
     """Fill the view's target pixels (3.4.4): first from the other views that see their
-    cleaned-proxy point (reproject.py), and with ``consensus`` from the nearest that agree
+    cleaned-proxy point (reproject.py; with ``exposure`` each brought to the view's exposure,
+    :func:`reproject.exposure_gains`), and with ``consensus`` from the nearest that agree
     on the pixel's point on the cleaned proxy or its plane (:func:`reproject.consensus_fill`;
     where they agree, their mean colour replaces the proxy's), then the rest from the
     rectified results; Poisson blend with the surroundings, record which were synthesised
@@ -515,6 +531,9 @@ def _write_back(t: _WriteBack) -> _Written:
     rows, cols = np.nonzero(vd.target)
     uv = np.stack([cols + 0.5, rows + 0.5], -1)
     others = [s for k, s in _lenders(vid, vd, sources).items() if k != vid]
+    if t.exposure:
+        gains = exposure_gains(cam, vd.target, sources[vid].depth, image, others)
+        others = [with_gain(s, gains[s.id]) for s in others]
     vals, ok = reproject_fill(cam, vd.target, sources[vid].depth, others)
     if t.consensus:
         found, sok = consensus_fill(cam, vd.target, [

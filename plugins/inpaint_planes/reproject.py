@@ -23,6 +23,9 @@ proxy; where they agree (images smoothed against the render noise, their disagre
 averaged over a window of target pixels) it takes their mean colour, which averages their
 noise too. Searching depths around that point for the best agreement was tried and dropped:
 on these renders the best-agreeing depth was further from the truth than the plane's.
+
+A real capture's views are exposed one by one, so what a view lends is first brought to
+the edited view's exposure and white balance (:func:`exposure_gains`, :func:`with_gain`).
 """
 
 from __future__ import annotations
@@ -53,6 +56,16 @@ CONSENSUS_WINDOW = 7
 CONSENSUS_TOL = 0.04
 #: a source pixel whose proxy lies nearer than the point by this share of its depth hides it
 HIDE_TOL = 0.03
+
+# -- the sources' exposure (exposure_gains) --
+#: how far around the target the view's own pixels measure each source's exposure, pixels
+GAIN_RING = 40
+#: the fewest surface pixels a source must share with that ring for its gain to be measured
+GAIN_MIN_PIXELS = 200
+#: linear values outside [GAIN_DARK, GAIN_BRIGHT] (noise, clipping) do not count
+GAIN_DARK, GAIN_BRIGHT = 0.01, 0.95
+#: the most a source's gain may differ from 1 (either way)
+GAIN_MAX = 4.0
 
 
 @dataclass
@@ -230,6 +243,63 @@ def consensus_fill(camera: mvframe.Camera, target: np.ndarray, bases: list[np.nd
         values[has[agree]] = (colours * valid[..., None]).sum(0) / valid.sum(0)[:, None]
         ok[has[agree]] = True
     return values, ok
+
+
+def exposure_gains(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray,
+                   image: np.ndarray, sources: list[Source], ring: int = GAIN_RING
+                   ) -> dict[str, np.ndarray]:
+    """How much brighter each source shows the surface than the view does: per channel
+    (3,), linear, the median ratio over the view's own pixels within ``ring`` of its
+    ``target`` (outside it, with cleaned-proxy ``depth``) that the source sees
+    (:func:`visible`, strict). 1 where fewer than :data:`GAIN_MIN_PIXELS` are shared;
+    clipped to [1 / :data:`GAIN_MAX`, :data:`GAIN_MAX`]. ``image`` and the sources' images
+    are sRGB-encoded.
+
+    A real capture's views are exposed one by one (lund's differ by up to 3 times in
+    linear value): a colour lent from another view, as it is, is a patch of that view's
+    exposure in this one (docs/inpaint.md, lund, session 32). Measured where both see the
+    same surface around what is filled, the ratio is the two exposures' and white balances'
+    (a synthetic scene's views, rendered alike, give 1)."""
+    import cv2
+
+    k = 2 * int(ring) + 1
+    near = cv2.dilate(target.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+    rows, cols = np.nonzero(near & ~target & np.isfinite(depth) & (depth > 0))
+    gains = {s.id: np.ones(3, np.float32) for s in sources}
+    if len(rows) < GAIN_MIN_PIXELS:
+        return gains
+    own = mvframe.imageio.srgb_to_linear(image[rows, cols, :3])
+    X = camera.unproject(np.stack([cols + 0.5, rows + 0.5], -1), depth[rows, cols])
+    for src in sources:
+        idx, uv = visible(src, X)
+        if len(idx) < GAIN_MIN_PIXELS:
+            continue
+        theirs = mvframe.imageio.srgb_to_linear(
+            mvframe.geometry.bilinear_sample(src.image(), uv)[:, :3])
+        a, b = own[idx], theirs
+        good = ((a > GAIN_DARK) & (a < GAIN_BRIGHT) & (b > GAIN_DARK) & (b < GAIN_BRIGHT)
+                ).all(-1)
+        if good.sum() < GAIN_MIN_PIXELS:
+            continue
+        g = np.exp(np.median(np.log(b[good]) - np.log(a[good]), axis=0))
+        gains[src.id] = np.clip(g, 1.0 / GAIN_MAX, GAIN_MAX).astype(np.float32)
+    return gains
+
+
+def with_gain(src: Source, gain: np.ndarray) -> Source:
+    """``src`` with its image brought to the exposure of the view that measured ``gain``
+    (:func:`exposure_gains`): linear values divided by it. Made anew at each call and not
+    kept, so that a view's write-back holds no second copy of every lender's image."""
+    if np.allclose(gain, 1.0):
+        return src
+
+    def image() -> np.ndarray:
+        im = src.image()
+        lin = mvframe.imageio.srgb_to_linear(im[..., :3]) / gain
+        return np.concatenate([mvframe.imageio.linear_to_srgb(lin), im[..., 3:]],
+                              -1).astype(np.float32)
+
+    return Source(src.id, src.camera, src.depth, src.target, image)
 
 
 def cleaned_depth(proxy: mvframe.Proxy, camera: mvframe.Camera) -> np.ndarray:
