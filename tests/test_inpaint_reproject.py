@@ -34,6 +34,11 @@ def _camera(i: int, x: float) -> Camera:
                           fov_x_degrees=60.0)
 
 
+def _source(cam: Camera, img: np.ndarray, depth: np.ndarray) -> Source:
+    """A view without a target that lends ``img`` (sRGB) through ``depth``."""
+    return Source(cam.id, cam, depth, None, lambda: img)
+
+
 def test_agreeing():
     c = np.array([[0.2, 0.2, 0.2], [0.21, 0.2, 0.2], [0.8, 0.1, 0.1], [0.19, 0.2, 0.21]],
                  np.float32)[:, None]  # four sources, one point
@@ -60,8 +65,7 @@ def test_a_view_seeing_an_occluder_the_proxy_lacks_lends_nothing():
         img = np.broadcast_to(WALL, (48, 64, 3)).copy()
         if i == 1:  # the nearest view: a trunk near its camera hides the wall's middle
             img[:, 16:48] = TRUNK
-        sources.append(Source(cam.id, cam, cleaned_depth(wall, cam), None,
-                              lambda img=img: img))
+        sources.append(_source(cam, img, cleaned_depth(wall, cam)))
     depth = cleaned_depth(wall, target_cam)
     vals, ok = reproject_fill(target_cam, target, depth, sources)
     assert ok.all()
@@ -100,7 +104,7 @@ def _consensus_case():
             depth[:, 20:44] = 1.0
         if i == 2:
             img[:, 30:36] = TRUNK
-        sources.append(Source(cam.id, cam, depth, None, lambda img=img: img))
+        sources.append(_source(cam, img, depth))
     rows, cols = np.nonzero(target)
     true_z = cleaned_depth(_wall(), target_cam)[rows, cols]
     return target_cam, target, sources, true_z, _textured_wall(target_cam)[rows, cols]
@@ -146,7 +150,7 @@ def test_what_a_differently_exposed_view_lends_takes_the_edited_views_exposure()
         c = _camera(i, x)
         lin = mvframe.imageio.srgb_to_linear(0.6 * _textured_wall(c)) * g.astype(np.float32)
         img = mvframe.imageio.linear_to_srgb(lin)
-        sources.append(Source(c.id, c, cleaned_depth(wall, c), None, lambda img=img: img))
+        sources.append(_source(c, img, cleaned_depth(wall, c)))
     depth = cleaned_depth(wall, cam)
     gains = exposure_gains(cam, target, depth, own, sources)
     for src, g in zip(sources, exposures, strict=True):
@@ -162,5 +166,5 @@ def test_what_a_differently_exposed_view_lends_takes_the_edited_views_exposure()
     # a view that shares too little of the surface around the target is left as it is
     away = Camera.look_at("v9", [30.0, -4.0, 0.0], [30.0, 0.0, 0.0], (0, 0, 1), 64, 48,
                           fov_x_degrees=60.0)
-    lone = Source("v9", away, cleaned_depth(wall, away), None, lambda: own)
+    lone = _source(away, own, cleaned_depth(wall, away))
     assert np.array_equal(exposure_gains(cam, target, depth, own, [lone])["v9"], np.ones(3))

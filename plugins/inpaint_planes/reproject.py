@@ -24,14 +24,14 @@ averaged over a window of target pixels) it takes their mean colour, which avera
 noise too. Searching depths around that point for the best agreement was tried and dropped:
 on these renders the best-agreeing depth was further from the truth than the plane's.
 
-A real capture's views are exposed one by one, so what a view lends is first brought to
-the edited view's exposure and white balance (:func:`exposure_gains`, :func:`with_gain`).
+A real capture's views are exposed one by one, so what a view lends is brought to the
+edited view's exposure and white balance (:func:`exposure_gains`, :meth:`Source.sample`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -72,13 +72,26 @@ GAIN_MAX = 4.0
 class Source:
     """A view that may lend its pixels: its camera, its cleaned-proxy depth (H, W; 0 or
     inf where no surface), its target mask (H, W; None: no target) and its image (H, W, C),
-    fetched only when one of its pixels is used."""
+    fetched only when one of its pixels is used; ``gain`` (3,), linear, how much brighter
+    it shows the surface than the view it lends to (:func:`exposure_gains`; None: lent as
+    it is)."""
 
     id: str
     camera: mvframe.Camera
     depth: np.ndarray
     target: np.ndarray | None
     image: Callable[[], np.ndarray]
+    gain: np.ndarray | None = None
+
+    def sample(self, image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """Colours (M, C) of ``image`` (this source's, sRGB, perhaps smoothed) at ``uv``
+        (M, 2), brought to the exposure of the view it lends to: only the lent colours are
+        converted, not the whole image."""
+        c = mvframe.geometry.bilinear_sample(image, uv)
+        if self.gain is None:
+            return c
+        lin = mvframe.imageio.srgb_to_linear(c[:, :3]) / self.gain
+        return np.concatenate([mvframe.imageio.linear_to_srgb(lin), c[:, 3:]], -1)
 
 
 def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray,
@@ -120,7 +133,7 @@ def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
         if cand is None:
             cand = np.full((k, len(idx), img.shape[-1]), np.nan, np.float32)
         p = pend[seen]
-        cand[count[p], p] = mvframe.geometry.bilinear_sample(img, uv)
+        cand[count[p], p] = src.sample(img, uv)
         count[p] += 1
     values = np.full((len(rows), 3 if cand is None else cand.shape[-1]), np.nan, np.float32)
     ok = np.zeros(len(rows), bool)
@@ -187,7 +200,7 @@ def _sample_sources(sources: list[Source], images: list[np.ndarray], X: np.ndarr
     for k, (src, img) in enumerate(zip(sources, images, strict=True)):
         idx, uv = visible(src, X, hide_tol=HIDE_TOL)
         if len(idx):
-            colours[k, idx] = mvframe.geometry.bilinear_sample(img, uv)
+            colours[k, idx] = src.sample(img, uv)
         valid[k, idx] = True
     return colours, valid
 
@@ -287,19 +300,10 @@ def exposure_gains(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
 
 
 def with_gain(src: Source, gain: np.ndarray) -> Source:
-    """``src`` with its image brought to the exposure of the view that measured ``gain``
-    (:func:`exposure_gains`): linear values divided by it. Made anew at each call and not
-    kept, so that a view's write-back holds no second copy of every lender's image."""
-    if np.allclose(gain, 1.0):
-        return src
-
-    def image() -> np.ndarray:
-        im = src.image()
-        lin = mvframe.imageio.srgb_to_linear(im[..., :3]) / gain
-        return np.concatenate([mvframe.imageio.linear_to_srgb(lin), im[..., 3:]],
-                              -1).astype(np.float32)
-
-    return Source(src.id, src.camera, src.depth, src.target, image)
+    """``src`` lending at the exposure of the view that measured ``gain``
+    (:func:`exposure_gains`): each colour it lends, linear, divided by it
+    (:meth:`Source.sample`)."""
+    return replace(src, gain=None if np.allclose(gain, 1.0) else np.asarray(gain, np.float32))
 
 
 def cleaned_depth(proxy: mvframe.Proxy, camera: mvframe.Camera) -> np.ndarray:
