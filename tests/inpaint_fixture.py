@@ -13,9 +13,12 @@ from mvframe.core.example import box_mesh, render_room, room_proxy
 BOX = ((1.6, -2.999, 0.0), (2.6, -2.3, 0.9))
 
 
-def make_box_room(folder: Path, views: int = 8, width: int = 160, height: int = 120):
+def make_box_room(folder: Path, views: int = 8, width: int = 160, height: int = 120,
+                  exposures: list | None = None):
     """Write the scene (with box, proxy = exact mesh with box) and return
-    ``(scene, truth_images, box_masks)``: truth rendered without the box."""
+    ``(scene, truth_images, box_masks)``: truth rendered without the box. ``exposures``:
+    each view's linear gain (3,) or scalar, as a camera exposed on its own would give
+    (image and truth alike; default 1)."""
     room = room_proxy()
     bv, bf = box_mesh(*BOX)
     full = Proxy(np.concatenate([room.vertices, bv]),
@@ -31,9 +34,10 @@ def make_box_room(folder: Path, views: int = 8, width: int = 160, height: int = 
                       up=(0, 0, 1), metric_scale=1.0)
     truth, masks = {}, {}
     nf = len(room.faces)
-    for cam in cams:
-        scene.set_image(cam.id, render_room(full, cam, 0, painted_from=nf), "srgb16")
-        truth[cam.id] = render_room(room, cam, 0)
+    for i, cam in enumerate(cams):
+        g = np.float32(1.0) if exposures is None else np.asarray(exposures[i], np.float32)
+        scene.set_image(cam.id, render_room(full, cam, 0, painted_from=nf) * g, "srgb16")
+        truth[cam.id] = render_room(room, cam, 0) * g
         o, d = cam.rays()
         masks[cam.id] = (full.intersect(o, d.reshape(-1, 3)).face >= nf).reshape(height, width)
     scene.set_proxy(full)

@@ -544,3 +544,42 @@ def test_camera_clusters_never_exceed_the_cluster_size():
     # the coinciding cameras cannot be told apart: cut in their order
     same = camera_clusters(cams[-8:], 3)
     assert sorted(len(g) for g in same) == [2, 3, 3]
+
+
+def test_views_exposed_otherwise_are_filled_at_their_own_exposure(box_room, tmp_path):
+    """The box room with each view exposed on its own (linear gains 0.6-1.8, one with
+    another white balance): the rectified planes sample every view at the views' common
+    exposure (reproject.view_exposures) and the write-back brings their fill to the edited
+    view's, as the reprojection does with what it lends. Measured (the run that set the
+    bounds): synthesised pixels' L1 against each view's own truth 0.067 on average (the
+    room exposed alike: 0.067), 0.104 with --no-exposure-match; the exposures found within
+    5 % of the views' own against their geometric mean."""
+    gains = [1.0, 1.8, 0.6, [1.4, 1.2, 0.9], 0.7, 1.25]
+    path = tmp_path / "exposed"
+    _, truth, masks = make_box_room(path, views=6, width=128, height=96, exposures=gains)
+    alike_path, alike_truth, _ = box_room
+
+    def synthesised_l1(scene_path, truth, *flags):
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        p = run_cli("-q", "chain", scene_path, "inpaint", "--select-box", box_arg(),
+                    "--dilate", "2", *flags, "--out", out)
+        assert p.returncode == 0, p.stderr
+        res = Scene.load(out)
+        errors = []
+        for vid, m in masks.items():
+            syn = res.view(vid).mask("inpainted_synthesised")
+            if m.sum() >= 50 and syn is not None and (syn & m).sum() >= 20:
+                errors.append(metrics.l1(res.view(vid).image(), truth[vid], syn & m))
+        return float(np.mean(errors)), res.metadata["inpaint"]
+
+    alike, _ = synthesised_l1(alike_path, alike_truth)
+    matched, stats = synthesised_l1(path, truth)
+    as_they_are, plain = synthesised_l1(path, truth, "--no-exposure-match")
+    assert matched < 1.1 * alike, (matched, alike)
+    assert as_they_are > 1.4 * alike, (as_they_are, alike)
+    scalar = np.array([np.mean(g) for g in gains])
+    common = np.exp(np.log(scalar).mean())
+    lo, hi = stats["exposure_range"]
+    np.testing.assert_allclose([lo, hi], [scalar.min() / common, scalar.max() / common],
+                               rtol=0.06)
+    assert "exposure_range" not in plain

@@ -16,6 +16,7 @@ from mvframe_inpaint_planes.reproject import (
     consensus_fill,
     exposure_gains,
     reproject_fill,
+    view_exposures,
     with_gain,
 )
 
@@ -168,3 +169,32 @@ def test_what_a_differently_exposed_view_lends_takes_the_edited_views_exposure()
                           fov_x_degrees=60.0)
     lone = _source(away, own, cleaned_depth(wall, away))
     assert np.array_equal(exposure_gains(cam, target, depth, own, [lone])["v9"], np.ones(3))
+
+
+def test_the_views_exposures_are_solved_from_every_pair_that_shares_surface():
+    """view_exposures: four views of the striped wall exposed and white-balanced otherwise
+    (one with a target, left out of what it measures) and one that shares nothing."""
+    wall = _wall()
+    exposures = [np.ones(3), np.array([2.0, 1.6, 1.2]), np.array([0.5, 0.5, 0.6]),
+                 np.array([1.0, 1.3, 0.8])]
+    sources = []
+    for i, (x, g) in enumerate(zip([0.0, 0.6, -0.8, 1.3], exposures, strict=True)):
+        c = _camera(i, x)
+        lin = mvframe.imageio.srgb_to_linear(0.6 * _textured_wall(c)) * g.astype(np.float32)
+        sources.append(_source(c, mvframe.imageio.linear_to_srgb(lin), cleaned_depth(wall, c)))
+    target = np.zeros((48, 64), bool)
+    target[16:32, 22:42] = True
+    own = sources[0]
+    sources[0] = Source(own.id, own.camera, own.depth, target, own.image)
+    away = Camera.look_at("v9", [30.0, -4.0, 0.0], [30.0, 0.0, 0.0], (0, 0, 1), 64, 48,
+                          fov_x_degrees=60.0)
+    sources.append(_source(away, own.image(), cleaned_depth(wall, away)))
+    found = view_exposures(sources)
+    # against the views' common exposure, the geometric mean of the four that share surface
+    common = np.exp(np.mean(np.log(exposures), axis=0))
+    for src, g in zip(sources, exposures, strict=False):
+        np.testing.assert_allclose(found[src.id], g / common, rtol=0.03)
+    np.testing.assert_allclose(found["v9"], np.ones(3))
+    # too few samples (every 8th pixel of a 64 x 48 view: 48): nothing measured
+    assert all(np.array_equal(g, np.ones(3))
+               for g in view_exposures(sources, samples=48).values())

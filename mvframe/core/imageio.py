@@ -30,9 +30,11 @@ os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 # -- colour transfer functions (IEC 61966-2-1) --------------------------------------------
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    """sRGB-encoded values in [0, 1] to linear, float32."""
+    """sRGB-encoded values in [0, 1] to linear, float32 (values below 0, e.g. a Poisson
+    blend's overshoot, on the linear segment; no power of a negative base is taken)."""
     x = np.asarray(x, dtype=np.float32)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    curve = ((np.maximum(x, 0.04045) + 0.055) / 1.055) ** 2.4
+    return np.where(x <= 0.04045, x / 12.92, curve).astype(np.float32)
 
 
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:

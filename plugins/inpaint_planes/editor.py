@@ -22,10 +22,12 @@ from .rectify import RectifiedGrid, apply_homography, footprint, rays_to_plane
 from .reproject import (
     COLOUR_TOL,
     Source,
+    at_gain,
     cleaned_depth,
     consensus_fill,
     exposure_gains,
     reproject_fill,
+    view_exposures,
     visible,
     with_gain,
 )
@@ -88,8 +90,9 @@ class InpaintParams(mvframe.Params):
                                  "cleaned proxy, as 3.4.4")
     exposure_match: bool = Field(True, description="bring what another view lends to the "
                                  "edited view's exposure and white balance, measured on the "
-                                 "surface both see around the selection (beyond the thesis, "
-                                 "docs/inpaint.md); --no-exposure-match: lent as it is")
+                                 "surface both see around the selection, and sample the "
+                                 "rectified planes at the views' common exposure (beyond the "
+                                 "thesis, docs/inpaint.md); --no-exposure-match: as they are")
     seed: int | None = Field(None, description="random seed (default: the run's --seed)")
 
     @model_validator(mode="after")
@@ -194,6 +197,20 @@ class Inpaint(mvframe.Editor):
                 for vid in vids], label="inpaint views")
             views = {vid: vd for vid, (vd, _) in zip(vids, prepared, strict=True)}
             cleaned_depths = {vid: d for vid, (_, d) in zip(vids, prepared, strict=True)}
+            sources = {vid: Source(vid, vd.camera, cleaned_depths[vid],
+                                   vd.target if vd.target.any() else None,
+                                   vd.image_reader())
+                       for vid, vd in views.items()}
+            if params.exposure_match:
+                # the rectified planes sample every view at the cluster's common exposure
+                # and the write-back brings their fill to the edited view's
+                exposures = view_exposures(list(sources.values()))
+                for vid, vd in views.items():
+                    vd.exposure = exposures[vid]
+                lo, hi = (float(f(list(exposures.values()))) for f in (np.min, np.max))
+                was = stats.get("exposure_range") or [lo, hi]
+                stats["exposure_range"] = [round(min(lo, was[0]), 3), round(max(hi, was[1]), 3)]
+                ctx.logger.info("inpaint: views' exposures %.2f-%.2f of the cluster's", lo, hi)
             regions = [r for vid in vids
                        for r in find_regions(vid, views, planes, alpha=settings.alpha)]
             cell = 4 * max(1e-6, min((np.nanmin(r.footprint) for r in regions),
@@ -203,10 +220,6 @@ class Inpaint(mvframe.Editor):
                         centres=np.array([views[v].camera.center for v in vids]))
             results = [inpaint_group(g, planes, views, settings) for g in groups]
             stats["groups"] += len(groups)
-            sources = {vid: Source(vid, vd.camera, cleaned_depths[vid],
-                                   vd.target if vd.target.any() else None,
-                                   vd.image_reader())
-                       for vid, vd in views.items()}
             todo = [vid for vid in vids if views[vid].target.any()]
             lending = results + done
             # tasks built and results written a window at a time (ctx.imap): only a
@@ -592,6 +605,8 @@ def _write_back(t: _WriteBack) -> _Written:
                     level.image, coords[known][retry, None], jac[known][retry, None],
                     mask=have, min_coverage=0.2)
                 vals[retry] = again[:, 0]
+            if t.exposure and vd.exposure is not None:  # the plane's exposure to the view's
+                vals = at_gain(vals, 1.0 / vd.exposure)
             okv = np.isfinite(vals).all(-1)
             s = sel[known][okv]
             lev[pos[known][okv]] = -1  # done

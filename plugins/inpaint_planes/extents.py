@@ -60,13 +60,16 @@ class ViewData:
     """What the stages need of a view in the cluster being inpainted: camera, proxy depth
     (0: empty), target mask, plane labels, and the image in sRGB encoding, decoded on first
     use and kept for the cluster (every group and level samples it; clusters bound how
-    many views are held)."""
+    many views are held); ``exposure`` (3,), linear, how much brighter the view shows the
+    scene than the cluster's common exposure, in which the rectified planes sample it
+    (reproject.view_exposures; None: as it is)."""
 
     camera: mvframe.Camera
     depth: np.ndarray
     target: np.ndarray
     plane: np.ndarray
     view: mvframe.View | None = None
+    exposure: np.ndarray | None = None
     _srgb: np.ndarray | None = field(default=None, repr=False)
 
     def srgb(self) -> np.ndarray:

@@ -14,6 +14,7 @@ from . import labelling, patchmatch, poisson, resampling, selection
 from .extents import Group, ViewData, cascade_levels
 from .planes import Plane
 from .rectify import RectifiedGrid
+from .reproject import at_gain
 
 
 @dataclass
@@ -128,8 +129,9 @@ def _with_margin(box, group: Group):
 
 def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Settings,
                    plane_index: int):
-    """Candidate source colours (L, h, w, 3) (sRGB encoding), costs D_p (L, h, w) of eq.
-    3.8 (inf where a view cannot provide the pixel) and inverse areas (L, h, w).
+    """Candidate source colours (L, h, w, 3) (sRGB encoding; each view's brought to the
+    cluster's common exposure, ``ViewData.exposure``), costs D_p (L, h, w) of eq. 3.8 (inf
+    where a view cannot provide the pixel) and inverse areas (L, h, w).
 
     A view provides a grid pixel when the image pixel it lands on is a source pixel
     assigned to this plane (3.3.2) and not a target, and the proxy point there is within
@@ -168,7 +170,7 @@ def sample_sources(grid: RectifiedGrid, views: dict[str, ViewData], settings: Se
         coords, jac = resampling.homography_points(H, pts)
         img = vd.srgb()
         vals, inv = resampling.ewa_sample(img, coords[:, None], jac[:, None], mask=~vd.target)
-        vals, inv = vals[:, 0], inv[:, 0]
+        vals, inv = at_gain(vals[:, 0], vd.exposure), inv[:, 0]  # the common exposure
         good = np.isfinite(vals).all(-1)
         values = np.zeros((h, w, 3), np.float32)
         inv_area = np.full((h, w), np.inf, np.float32)

@@ -25,7 +25,9 @@ noise too. Searching depths around that point for the best agreement was tried a
 on these renders the best-agreeing depth was further from the truth than the plane's.
 
 A real capture's views are exposed one by one, so what a view lends is brought to the
-edited view's exposure and white balance (:func:`exposure_gains`, :meth:`Source.sample`).
+edited view's exposure and white balance (:func:`exposure_gains`, :meth:`Source.sample`),
+and the rectified planes, which piece together several views, sample them at one
+exposure, the cluster's (:func:`view_exposures`, :func:`at_gain`).
 """
 
 from __future__ import annotations
@@ -66,6 +68,13 @@ GAIN_MIN_PIXELS = 200
 GAIN_DARK, GAIN_BRIGHT = 0.01, 0.95
 #: the most a source's gain may differ from 1 (either way)
 GAIN_MAX = 4.0
+#: about how many of each view's pixels :func:`view_exposures` samples (on a regular grid)
+EXPOSURE_SAMPLES = 12_000
+#: a view whose exposure is within this factor of the common one in every channel is
+#: taken to have it (1): views rendered alike measure 0.984-1.010 (the synthetic streets),
+#: and correcting by so little only sends PatchMatch down another path (street7_rec,
+#: seeds 0-2: -0.23, -0.01, +0.83 dB; docs/benchmarks.md, issue 6, session 33)
+EXPOSURE_ALIKE = 1.03
 
 
 @dataclass
@@ -87,11 +96,17 @@ class Source:
         """Colours (M, C) of ``image`` (this source's, sRGB, perhaps smoothed) at ``uv``
         (M, 2), brought to the exposure of the view it lends to: only the lent colours are
         converted, not the whole image."""
-        c = mvframe.geometry.bilinear_sample(image, uv)
-        if self.gain is None:
-            return c
-        lin = mvframe.imageio.srgb_to_linear(c[:, :3]) / self.gain
-        return np.concatenate([mvframe.imageio.linear_to_srgb(lin), c[:, 3:]], -1)
+        return at_gain(mvframe.geometry.bilinear_sample(image, uv), self.gain)
+
+
+def at_gain(colours: np.ndarray, gain: np.ndarray | None) -> np.ndarray:
+    """sRGB ``colours`` (..., C) of a view that shows the surface ``gain`` (3,) times as
+    bright (linear, per channel) as the exposure wanted, brought to that exposure: linear
+    values divided by ``gain`` (channels past the third as they are; None: unchanged)."""
+    if gain is None or np.all(np.asarray(gain) == 1):
+        return colours
+    lin = mvframe.imageio.srgb_to_linear(colours[..., :3]) / np.asarray(gain, np.float32)
+    return np.concatenate([mvframe.imageio.linear_to_srgb(lin), colours[..., 3:]], -1)
 
 
 def reproject_fill(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray,
@@ -297,6 +312,74 @@ def exposure_gains(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
         g = np.exp(np.median(np.log(b[good]) - np.log(a[good]), axis=0))
         gains[src.id] = np.clip(g, 1.0 / GAIN_MAX, GAIN_MAX).astype(np.float32)
     return gains
+
+
+def view_exposures(sources: list[Source], samples: int = EXPOSURE_SAMPLES
+                   ) -> dict[str, np.ndarray]:
+    """Each view's exposure and white balance against the views' common one: per channel
+    (3,), linear, how much brighter the view shows the scene than the geometric mean of
+    the views (of each connected set of views: those linked by shared surface).
+
+    What :func:`exposure_gains` measures between two views around a target, here over
+    every pair's shared surface: each view's cleaned-proxy pixels (about ``samples`` of
+    them on a regular grid, outside its target) that another sees (:func:`visible`,
+    strict) give the pair's median log ratio per channel, when at least
+    :data:`GAIN_MIN_PIXELS` have values in [:data:`GAIN_DARK`, :data:`GAIN_BRIGHT`] in
+    both; the log exposures are the weighted least-squares fit of those differences
+    (weights the square roots of the pixel counts), the minimum-norm one, so that each
+    connected set's mean log exposure is 0 and a view that shares no measured surface
+    keeps 1. Clipped to [1 / :data:`GAIN_MAX`, :data:`GAIN_MAX`]; within
+    :data:`EXPOSURE_ALIKE` of 1 in every channel, exactly 1. The rectified planes piece a
+    region together from several views; each view's colours divided by its exposure there
+    (:func:`at_gain`) and the result multiplied by the edited view's, the pieces agree
+    with each other and with the view (docs/inpaint.md, the sources' exposure)."""
+    ids = [s.id for s in sources]
+    n = len(sources)
+    points, own = [], []
+    for src in sources:
+        h, w = src.depth.shape
+        step = max(1, int(np.sqrt(h * w / samples)))
+        r, c = np.mgrid[step // 2:h:step, step // 2:w:step]
+        r, c = r.ravel(), c.ravel()
+        d = src.depth[r, c]
+        keep = np.isfinite(d) & (d > 0)
+        if src.target is not None:
+            keep &= ~src.target[r, c]
+        r, c, d = r[keep], c[keep], d[keep]
+        points.append(src.camera.unproject(np.stack([c + 0.5, r + 0.5], -1), d))
+        own.append(mvframe.imageio.srgb_to_linear(src.image()[r, c, :3]))
+    rows, rhs, weights = [], [], []
+    for j, src in enumerate(sources):  # each image read once, as the lender
+        theirs_img = None
+        for i in range(n):
+            if i == j or len(points[i]) < GAIN_MIN_PIXELS:
+                continue
+            idx, uv = visible(src, points[i])
+            if len(idx) < GAIN_MIN_PIXELS:
+                continue
+            if theirs_img is None:
+                theirs_img = src.image()
+            b = mvframe.imageio.srgb_to_linear(
+                mvframe.geometry.bilinear_sample(theirs_img, uv)[:, :3])
+            a = own[i][idx]
+            good = ((a > GAIN_DARK) & (a < GAIN_BRIGHT) & (b > GAIN_DARK)
+                    & (b < GAIN_BRIGHT)).all(-1)
+            if good.sum() < GAIN_MIN_PIXELS:
+                continue
+            rows.append((i, j))
+            rhs.append(np.median(np.log(b[good]) - np.log(a[good]), axis=0))
+            weights.append(np.sqrt(float(good.sum())))
+    log_e = np.zeros((n, 3))
+    if rows:
+        A = np.zeros((len(rows), n))
+        for k, (i, j) in enumerate(rows):
+            A[k, i], A[k, j] = -1.0, 1.0  # log e_j - log e_i = log(b / a)
+        sw = np.asarray(weights)[:, None]
+        log_e = np.linalg.lstsq(A * sw, np.asarray(rhs) * sw, rcond=None)[0]
+    lim = np.log(GAIN_MAX)
+    log_e = np.clip(log_e, -lim, lim)
+    log_e[(np.abs(log_e) < np.log(EXPOSURE_ALIKE)).all(-1)] = 0.0
+    return {k: np.exp(g).astype(np.float32) for k, g in zip(ids, log_e, strict=True)}
 
 
 def with_gain(src: Source, gain: np.ndarray) -> Source:
