@@ -533,8 +533,9 @@ def _write_back(t: _WriteBack) -> _Written:
     :func:`reproject.exposure_gains`), and with ``consensus`` from the nearest that agree
     on the pixel's point on the cleaned proxy or its plane (:func:`reproject.consensus_fill`;
     where they agree, their mean colour replaces the proxy's), then the rest from the
-    rectified results; Poisson blend with the surroundings, record which were synthesised
-    and count the pixels of each kind (reprojected, plane, membrane)."""
+    rectified results (with ``exposure`` brought from the cluster's common exposure to the
+    view's, ``ViewData.exposure``); Poisson blend with the surroundings, record which were
+    synthesised and count the pixels of each kind (reprojected, plane, membrane)."""
     vid, vd, planes, results, sources = t.vid, t.view, t.planes, t.results, t.sources
     cam = vd.camera
     image = vd.srgb()
