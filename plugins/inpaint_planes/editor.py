@@ -606,7 +606,7 @@ def _write_back(t: _WriteBack) -> _Written:
                     level.image, coords[known][retry, None], jac[known][retry, None],
                     mask=have, min_coverage=0.2)
                 vals[retry] = again[:, 0]
-            if t.exposure and vd.exposure is not None:  # the plane's exposure to the view's
+            if vd.exposure is not None:  # the plane's exposure to the view's (--exposure-match)
                 vals = at_gain(vals, 1.0 / vd.exposure)
             okv = np.isfinite(vals).all(-1)
             s = sel[known][okv]

@@ -71,7 +71,7 @@ GAIN_MAX = 4.0
 #: about how many of each view's pixels :func:`view_exposures` samples (on a regular grid)
 EXPOSURE_SAMPLES = 12_000
 #: a view whose exposure is within this factor of the common one in every channel is
-#: taken to have it (1): views rendered alike measure 0.984-1.010 (the synthetic streets),
+#: taken to have it (1): views rendered alike measure 0.984-1.010 (street7_rec, street24_rec),
 #: and correcting by so little only sends PatchMatch down another path (street7_rec,
 #: seeds 0-2: -0.23, -0.01, +0.83 dB; docs/benchmarks.md, issue 6, session 33)
 EXPOSURE_ALIKE = 1.03
@@ -299,19 +299,31 @@ def exposure_gains(camera: mvframe.Camera, target: np.ndarray, depth: np.ndarray
     own = mvframe.imageio.srgb_to_linear(image[rows, cols, :3])
     X = camera.unproject(np.stack([cols + 0.5, rows + 0.5], -1), depth[rows, cols])
     for src in sources:
-        idx, uv = visible(src, X)
-        if len(idx) < GAIN_MIN_PIXELS:
-            continue
-        theirs = mvframe.imageio.srgb_to_linear(
-            mvframe.geometry.bilinear_sample(src.image(), uv)[:, :3])
-        a, b = own[idx], theirs
-        good = ((a > GAIN_DARK) & (a < GAIN_BRIGHT) & (b > GAIN_DARK) & (b < GAIN_BRIGHT)
-                ).all(-1)
-        if good.sum() < GAIN_MIN_PIXELS:
-            continue
-        g = np.exp(np.median(np.log(b[good]) - np.log(a[good]), axis=0))
-        gains[src.id] = np.clip(g, 1.0 / GAIN_MAX, GAIN_MAX).astype(np.float32)
+        found = _log_ratio(own, X, src)
+        if found is not None:
+            g = np.exp(found[0])
+            gains[src.id] = np.clip(g, 1.0 / GAIN_MAX, GAIN_MAX).astype(np.float32)
     return gains
+
+
+def _log_ratio(own: np.ndarray, X: np.ndarray, src: Source
+               ) -> tuple[np.ndarray, int] | None:
+    """How much brighter ``src`` shows points X (N, 3) than a view whose linear colours
+    there are ``own`` (N, 3): the per-channel median log ratio (3,) over the points the
+    source sees (:func:`visible`, strict) with values in [:data:`GAIN_DARK`,
+    :data:`GAIN_BRIGHT`] in both, and how many those are; None under
+    :data:`GAIN_MIN_PIXELS` (what :func:`exposure_gains` and :func:`view_exposures`
+    measure each pair by)."""
+    idx, uv = visible(src, X)
+    if len(idx) < GAIN_MIN_PIXELS:
+        return None
+    b = mvframe.imageio.srgb_to_linear(mvframe.geometry.bilinear_sample(src.image(), uv)[:, :3])
+    a = own[idx]
+    good = ((a > GAIN_DARK) & (a < GAIN_BRIGHT) & (b > GAIN_DARK) & (b < GAIN_BRIGHT)).all(-1)
+    n = int(good.sum())
+    if n < GAIN_MIN_PIXELS:
+        return None
+    return np.median(np.log(b[good]) - np.log(a[good]), axis=0), n
 
 
 def view_exposures(sources: list[Source], samples: int = EXPOSURE_SAMPLES
@@ -349,26 +361,13 @@ def view_exposures(sources: list[Source], samples: int = EXPOSURE_SAMPLES
         points.append(src.camera.unproject(np.stack([c + 0.5, r + 0.5], -1), d))
         own.append(mvframe.imageio.srgb_to_linear(src.image()[r, c, :3]))
     rows, rhs, weights = [], [], []
-    for j, src in enumerate(sources):  # each image read once, as the lender
-        theirs_img = None
+    for j, src in enumerate(sources):
         for i in range(n):
-            if i == j or len(points[i]) < GAIN_MIN_PIXELS:
-                continue
-            idx, uv = visible(src, points[i])
-            if len(idx) < GAIN_MIN_PIXELS:
-                continue
-            if theirs_img is None:
-                theirs_img = src.image()
-            b = mvframe.imageio.srgb_to_linear(
-                mvframe.geometry.bilinear_sample(theirs_img, uv)[:, :3])
-            a = own[i][idx]
-            good = ((a > GAIN_DARK) & (a < GAIN_BRIGHT) & (b > GAIN_DARK)
-                    & (b < GAIN_BRIGHT)).all(-1)
-            if good.sum() < GAIN_MIN_PIXELS:
-                continue
-            rows.append((i, j))
-            rhs.append(np.median(np.log(b[good]) - np.log(a[good]), axis=0))
-            weights.append(np.sqrt(float(good.sum())))
+            found = None if i == j else _log_ratio(own[i], points[i], src)
+            if found is not None:
+                rows.append((i, j))
+                rhs.append(found[0])
+                weights.append(np.sqrt(float(found[1])))
     log_e = np.zeros((n, 3))
     if rows:
         A = np.zeros((len(rows), n))
@@ -386,7 +385,7 @@ def with_gain(src: Source, gain: np.ndarray) -> Source:
     """``src`` lending at the exposure of the view that measured ``gain``
     (:func:`exposure_gains`): each colour it lends, linear, divided by it
     (:meth:`Source.sample`)."""
-    return replace(src, gain=None if np.allclose(gain, 1.0) else np.asarray(gain, np.float32))
+    return replace(src, gain=np.asarray(gain, np.float32))
 
 
 def cleaned_depth(proxy: mvframe.Proxy, camera: mvframe.Camera) -> np.ndarray:
